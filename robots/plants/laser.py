@@ -77,43 +77,45 @@ def ray_distances(origin: np.ndarray, cos_d: np.ndarray, sin_d: np.ndarray,
     returns   (B,) [m]
     """
     px, py = float(origin[0]), float(origin[1])
-    best = np.full(cos_d.shape[0], np.inf)
+    n_b = cos_d.shape[0]
+    best = np.full(n_b, np.inf)
     if len(segments):
         # p + t d = a + s e  =>  t = (w x e) / (d x e), s = (w x d) / (d x e), w = a - p.
-        # float32 halves the memory traffic of the (B, S) arrays (the cost of a scan);
-        # its 1e-7 relative error is far below the sensor's noise. The small tolerance on
-        # s keeps a beam through a shared corner from slipping between two segments.
+        # (S, B) arrays, so that the nearest hit is a reduction over rows. float32 halves
+        # their memory traffic (the cost of a scan); its 1e-7 relative error is far below
+        # the sensor's noise. The small tolerance on s keeps a beam through a shared
+        # corner from slipping between two segments.
         f32 = np.float32
-        dx = cos_d.astype(f32)[:, None]
-        dy = sin_d.astype(f32)[:, None]
-        ax = (segments[:, 0] - px).astype(f32)
-        ay = (segments[:, 1] - py).astype(f32)
-        ex = (segments[:, 2] - segments[:, 0]).astype(f32)
-        ey = (segments[:, 3] - segments[:, 1]).astype(f32)
-        den = dx * ey
-        den -= dy * ex                                           # (B, S)
+        dx = cos_d.astype(f32)
+        dy = sin_d.astype(f32)
+        ax = (segments[:, 0] - px).astype(f32)[:, None]
+        ay = (segments[:, 1] - py).astype(f32)[:, None]
+        ex = (segments[:, 2] - segments[:, 0]).astype(f32)[:, None]
+        ey = (segments[:, 3] - segments[:, 1]).astype(f32)[:, None]
+        den = ey * dx
+        den -= ex * dy                                           # (S, B)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            inv = f32(1.0) / den
-            t = (ax * ey - ay * ex) * inv                        # (B, S)
-            s = dy * ax
-            s -= dx * ay
+            inv = np.divide(f32(1.0), den, out=den)
+            t = (ax * ey - ay * ex) * inv                        # (S, B)
+            s = ax * dy
+            s -= ay * dx
             s *= inv
-            miss = ~((s >= f32(-1e-6)) & (s <= f32(1.0 + 1e-6)) & (t > f32(0.0)))
-        t[miss] = np.inf
-        best = t.min(axis=1).astype(float)
-    dx = cos_d[:, None]
-    dy = sin_d[:, None]
+            hit = s >= f32(-1e-6)
+            hit &= s <= f32(1.0 + 1e-6)
+            hit &= t > f32(0.0)
+        best = np.min(t, axis=0, where=hit, initial=np.inf).astype(float)
     if len(circles):
-        qx = circles[:, 0] - px
-        qy = circles[:, 1] - py
-        cc = qx * qx + qy * qy - circles[:, 2] ** 2              # (M,) < 0: origin inside
-        b = dx * qx + dy * qy                                    # (B, M)
+        qx = (circles[:, 0] - px)[:, None]
+        qy = (circles[:, 1] - py)[:, None]
+        cc = qx * qx + qy * qy - (circles[:, 2] ** 2)[:, None]   # (M, 1) < 0: origin inside
+        b = qx * cos_d
+        b += qy * sin_d                                          # (M, B)
         disc = b * b - cc
         root = np.sqrt(np.maximum(disc, 0.0))
         # From outside, the near intersection; from inside (overlapping bodies), the exit.
         t = np.where(cc < 0.0, b + root, b - root)
-        t = np.where((disc >= 0.0) & (t > 0.0), t, np.inf)
-        best = np.minimum(best, t.min(axis=1))
+        hit = (disc >= 0.0) & (t > 0.0)
+        np.minimum(best, np.min(t, axis=0, where=hit, initial=np.inf), out=best)
     return best
 
 

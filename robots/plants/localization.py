@@ -140,26 +140,61 @@ def _fit(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float, np.
     return float(rho), alpha, cov
 
 
-def _runs_mask(beams: np.ndarray, min_run: int, max_gap: int) -> np.ndarray:
-    """Mask of the sorted beam indices that belong to runs of >= min_run (gaps <= max_gap)."""
-    if beams.shape[0] == 0:
-        return np.zeros(0, dtype=bool)
-    brk = np.empty(beams.shape[0], dtype=bool)
-    brk[0] = True
-    np.greater(beams[1:] - beams[:-1], max_gap + 1, out=brk[1:])
-    run_id = np.cumsum(brk) - 1
-    return np.bincount(run_id)[run_id] >= min_run
+def _fit_scalar(sw: float, sx: float, sy: float, sxx: float, syy: float, sxy: float
+                ) -> tuple[float, float, float, float]:
+    """One weighted total least squares line from its points' moments (see
+    :func:`_fit_moments`): rho [m] >= 0, alpha [rad], var(alpha) [rad^2], t_c [m]."""
+    cx, cy = sx / sw, sy / sw
+    # Central second moments from the raw sums.
+    mxx = sxx - sw * cx * cx
+    myy = syy - sw * cy * cy
+    mxy = sxy - sw * cx * cy
+    alpha = 0.5 * math.atan2(-2.0 * mxy, myy - mxx)
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    rho = ca * cx + sa * cy
+    if rho < 0.0:
+        rho, alpha, ca, sa = -rho, alpha - math.copysign(math.pi, alpha), -ca, -sa
+    # sum w (t - t_c)^2 along u = (-sin, cos): the larger principal moment.
+    stt = 0.5 * (mxx + myy) + math.hypot(0.5 * (mxx - myy), mxy)
+    return rho, alpha, 1.0 / max(stt, 1e-12), -sa * cx + ca * cy
 
 
-@dataclass(frozen=True, eq=False)
-class _Piece:
-    """A candidate line: its points' indices, its fit (rho, alpha, cov) and its extent
-    t0..t1 [m] along the line."""
+def _fit_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Weighted total least squares lines from their points' moments, vectorised.
 
-    idx: np.ndarray
-    fit: tuple[float, float, np.ndarray]
-    t0: float
-    t1: float
+    m: (6, P) per line [sum w, sum w x, sum w y, sum w x^2, sum w y^2, sum w x y].
+    returns rho (P,) [m] >= 0, alpha (P,) [rad] in [-pi, pi), var(alpha) (P,) [rad^2]
+    and t_c (P,) [m], the weighted centroid's coordinate along the line; the covariance
+    of (rho, alpha) is [[1 / sum w + t_c^2 var_a, t_c var_a], [t_c var_a, var_a]] (see
+    :func:`fit_line`).
+    """
+    sw = m[0]
+    cx, cy = m[1] / sw, m[2] / sw
+    mxx = m[3] - sw * cx * cx
+    myy = m[4] - sw * cy * cy
+    mxy = m[5] - sw * cx * cy
+    alpha = 0.5 * np.arctan2(-2.0 * mxy, myy - mxx)                    # [-pi/2, pi/2]
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    rho = ca * cx + sa * cy
+    flip = rho < 0.0
+    if flip.any():
+        sgn = np.where(flip, -1.0, 1.0)
+        rho *= sgn
+        ca *= sgn
+        sa *= sgn
+        alpha -= flip * np.copysign(math.pi, alpha)
+    stt = 0.5 * (mxx + myy) + np.hypot(0.5 * (mxx - myy), mxy)
+    return rho, alpha, 1.0 / np.maximum(stt, 1e-12), -sa * cx + ca * cy
+
+
+def _fit(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """:func:`fit_line` on coordinates (K,), (K,) [m] with weights w = 1 / sigma^2 (K,)."""
+    wx, wy = w * x, w * y
+    sw = float(w.sum())
+    rho, alpha, var_a, tc = _fit_scalar(sw, float(wx.sum()), float(wy.sum()), float(wx @ x),
+                                        float(wy @ y), float(wx @ y))
+    cov = np.array([[1.0 / sw + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
+    return rho, alpha, cov
 
 
 class HoughExtractor:
@@ -168,6 +203,13 @@ class HoughExtractor:
     Holds the accumulator's geometry and scratch buffers for scans of up to
     ``max_points`` points (one extractor per robot; not for concurrent use): fresh
     (K, A) temporaries would cost more than the arithmetic.
+
+    The extraction has two stages. The greedy one is sequential by nature (each line's
+    votes are removed before the next peak is taken) and does per line only what the
+    next peak depends on: the peak, a provisional fit of its voters, its inliers. The
+    rest is done for all lines at once on the labelled points: runs of consecutive
+    beams, splitting at gaps along each line, the pieces' fits (segmented moment sums),
+    the points claimed by two pieces, the final fits and the quality checks.
     """
 
     def __init__(self, params: HoughParams = HoughParams(), max_points: int = 1024) -> None:
@@ -176,14 +218,18 @@ class HoughExtractor:
         a = (np.arange(n_a) + 0.5) * (math.pi / n_a)
         self.n_alpha = n_a
         self.n_rho = int(math.ceil(2.0 * params.max_range / params.rho_step)) + 1
-        self._cs = np.stack([np.cos(a), np.sin(a)]).astype(np.float32)     # (2, A)
+        # Votes in units of rho bins: bin = x cos a / step + y sin a / step + max_range / step,
+        # and the cell of bin b in angle column j is j n_rho + b.
+        self._cs = (np.stack([np.cos(a), np.sin(a)]) / params.rho_step).astype(np.float32)  # (2, A)
+        self._shift = np.float32(params.max_range / params.rho_step)
         self._offset = (np.arange(n_a) * self.n_rho).astype(np.intp)
+        self._cell_shift = (self._shift + np.arange(n_a) * self.n_rho).astype(np.float32)
+        self._dirs = np.stack([np.cos(a), np.sin(a)], axis=1)                          # (A, 2)
         self._size = n_a * self.n_rho
         self._alloc(max_points)
 
     def _alloc(self, max_points: int) -> None:
         self._fbuf = np.empty((max_points, self.n_alpha), dtype=np.float32)
-        self._sbuf = np.empty((max_points, self.n_alpha), dtype=np.float32)
         self._ibuf = np.empty((max_points, self.n_alpha), dtype=np.intp)
 
     def __call__(self, points: np.ndarray, beams: np.ndarray, sigma: np.ndarray) -> Lines:
@@ -203,122 +249,162 @@ class HoughExtractor:
             return NO_LINES
         if k > self._fbuf.shape[0]:
             self._alloc(k)
-        rho = self._fbuf[:k]
-        np.matmul(points.astype(np.float32), self._cs, out=rho)            # (K, A)
-        scaled = self._sbuf[:k]
-        np.add(rho, np.float32(p.max_range), out=scaled)
-        np.multiply(scaled, np.float32(1.0 / p.rho_step), out=scaled)
-        np.clip(scaled, 0, self.n_rho - 1, out=scaled)
+        scaled = self._fbuf[:k]
+        np.matmul(points.astype(np.float32), self._cs, out=scaled)                             # (K, A)
         flat = self._ibuf[:k]
-        flat[...] = scaled
-        flat += self._offset
+        if float(np.einsum("ij,ij->i", points, points).max()) > p.max_range ** 2:
+            # Points beyond max_range vote in the first or last rho bin.
+            scaled += self._shift
+            np.clip(scaled, 0, self.n_rho - 1, out=flat, casting="unsafe")
+            flat += self._offset
+        else:
+            # |rho| <= max_range: every bin is in range (truncation is the floor of >= 0).
+            scaled += self._cell_shift
+            np.copyto(flat, scaled, casting="unsafe")
         acc = np.bincount(flat.ravel(), minlength=self._size)
         x, y = points[:, 0], points[:, 1]
         w = 1.0 / (sigma * sigma)
+        wx, wy = w * x, w * y
+        mom = np.stack([w, wx, wy, wx * x, wy * y, wx * y])               # (6, K)
         alive = np.ones(k, dtype=bool)
+        label = np.full(k, -1, dtype=np.intp)
         tol = np.minimum(p.inlier_sigmas * sigma, p.max_inlier)
         claim_tol = np.maximum(tol, 0.5 * p.rho_step * 1.001)
-        pieces: list[_Piece] = []
+        alphas: list[float] = []
         for _ in range(p.max_lines):
             cell = int(acc.argmax())
             if acc[cell] < p.min_points:
                 break
             ia, ir = divmod(cell, self.n_rho)
             rho0 = (ir + 0.5) * p.rho_step - p.max_range
-            claimed = alive & (np.abs(rho[:, ia] - rho0) <= claim_tol)
-            idx = np.flatnonzero(claimed)
-            if idx.shape[0] >= p.min_points:
-                r, a, _ = _fit(x[idx], y[idx], w[idx])
-                inl = alive & (np.abs(x * math.cos(a) + y * math.sin(a) - r) <= tol)
+            claimed = np.abs(points @ self._dirs[ia] - rho0) <= claim_tol
+            claimed &= alive
+            if np.count_nonzero(claimed) >= p.min_points:
+                r, a, _, _ = _fit_scalar(*(mom @ claimed).tolist())
+                inl = np.abs(points @ (math.cos(a), math.sin(a)) - r) <= tol
+                inl &= alive
+                label[inl] = len(alphas)
+                alphas.append(a)
                 claimed |= inl
-                idx = np.flatnonzero(inl)
-                idx = idx[_runs_mask(beams[idx], p.min_run, p.max_gap)]
-                if idx.shape[0] >= p.min_points:
-                    pieces.extend(self._pieces(x, y, w, idx, a))
-            gone = np.flatnonzero(claimed)
+            gone = claimed.nonzero()[0]
             np.subtract.at(acc, flat[gone].ravel(), 1)
             alive[gone] = False
             # The peak's voters are always claimed; this only guarantees progress.
             acc[cell] = min(int(acc[cell]), 0)
-        if not pieces:
-            return NO_LINES
-        kept = self._disambiguate(x, y, tol, pieces)
-        found = [f for f in (self._finish(x, y, w, pc, keep) for pc, keep in zip(pieces, kept, strict=True))
-                 if f is not None]
-        if not found:
-            return NO_LINES
-        floor = np.diag([p.sigma_rho_floor ** 2, p.sigma_alpha_floor ** 2])
-        return Lines(np.array([f[0] for f in found]), np.array([f[1] for f in found]),
-                     np.array([f[2] + floor for f in found]),
-                     np.array([f[3] for f in found]), np.array([f[4] for f in found]))
+        return self._lines(x, y, mom, tol, beams, label, np.array(alphas))
 
-    def _pieces(self, x: np.ndarray, y: np.ndarray, w: np.ndarray, idx: np.ndarray,
-                alpha: float) -> list[_Piece]:
-        """The inliers idx of one infinite line split where they leave a gap along it
-        (points of unrelated objects that happen to be aligned), each long enough piece
-        refitted, with its extent along its line."""
-        p = self.params
-        t = -math.sin(alpha) * x[idx] + math.cos(alpha) * y[idx]
-        order = np.argsort(t)
-        ts = t[order]
-        cuts = [0, *(np.flatnonzero(ts[1:] - ts[:-1] > p.max_gap_length) + 1).tolist(), len(ts)]
-        out = []
-        for i0, i1 in zip(cuts[:-1], cuts[1:], strict=True):
-            if i1 - i0 < p.min_points or ts[i1 - 1] - ts[i0] < p.min_length:
-                continue
-            piece = idx[order[i0:i1]]
-            fit = _fit(x[piece], y[piece], w[piece])
-            tq = -math.sin(fit[1]) * x[piece] + math.cos(fit[1]) * y[piece]
-            out.append(_Piece(piece, fit, float(tq.min()), float(tq.max())))
-        return out
+    def _lines(self, x: np.ndarray, y: np.ndarray, mom: np.ndarray, tol: np.ndarray,
+               beams: np.ndarray, label: np.ndarray, alphas: np.ndarray) -> Lines:
+        """The lines from the points labelled with the infinite line that took them
+        (-1: none), all lines at once.
 
-    @staticmethod
-    def _disambiguate(x: np.ndarray, y: np.ndarray, tol: np.ndarray, pieces: list[_Piece]
-                      ) -> list[np.ndarray | None]:
-        """For each piece, the mask of its points that fit no other piece (None: all do not).
-
-        Near a corner, points of the adjacent wall lie within the inlier tolerance of
-        a line, and whichever line is found first would claim them and tilt. A point
-        within tolerance of two pieces (on the line and within its extent, tolerance
-        included) is evidence for neither and is dropped from both.
+        - inliers in runs of fewer than ``min_run`` consecutive beams are dropped;
+        - each line's inliers are split into pieces where they leave a gap over
+          ``max_gap_length`` along it (points of unrelated objects that happen to be
+          aligned), and pieces too short or with too few points are dropped;
+        - each piece is refitted; near a corner, points of the adjacent wall lie within
+          the inlier tolerance of a line, and whichever line was found first would claim
+          them and tilt: a point within tolerance of two pieces (on the line and within
+          its extent, tolerance included) is evidence for neither and is dropped from
+          both before the final fit;
+        - pieces too short or too uncertain (``max_sigma_alpha``, ``max_sigma_across``)
+          are dropped.
         """
-        if len(pieces) < 2:
-            return [None]
-        sizes = [pc.idx.shape[0] for pc in pieces]
-        owner = np.repeat(np.arange(len(pieces)), sizes)
-        idx = np.concatenate([pc.idx for pc in pieces])
-        px, py, tl = x[idx][:, None], y[idx][:, None], tol[idx][:, None]
-        r = np.array([pc.fit[0] for pc in pieces])
-        a = np.array([pc.fit[1] for pc in pieces])
-        t0 = np.array([pc.t0 for pc in pieces])
-        t1 = np.array([pc.t1 for pc in pieces])
-        ca, sa = np.cos(a), np.sin(a)
-        t = -px * sa + py * ca                                             # (K, P)
-        near = (np.abs(px * ca + py * sa - r) <= tl) & (t >= t0 - tl) & (t <= t1 + tl)
-        near[np.arange(idx.shape[0]), owner] = False
-        keep = ~near.any(axis=1)
-        return [None if part.all() else part for part in np.split(keep, np.cumsum(sizes)[:-1])]
-
-    def _finish(self, x: np.ndarray, y: np.ndarray, w: np.ndarray, piece: _Piece,
-                keep: np.ndarray | None) -> tuple[float, float, np.ndarray, np.ndarray, int] | None:
-        """The final fit of a piece, or None if it is too short or too uncertain to use."""
         p = self.params
-        idx = piece.idx if keep is None else piece.idx[keep]
-        if idx.shape[0] < p.min_points:
-            return None
-        qx, qy = x[idx], y[idx]
-        r, a, cov = piece.fit if keep is None else _fit(qx, qy, w[idx])
-        ca, sa = math.cos(a), math.sin(a)
-        tq = -sa * qx + ca * qy
-        t0, t1 = float(tq.min()), float(tq.max())
-        # Position sigma across the line at its ends: centroid term plus lever arm.
-        across = cov[0, 0] - cov[0, 1] ** 2 / cov[1, 1] + (0.5 * (t1 - t0)) ** 2 * cov[1, 1]
-        if t1 - t0 < p.min_length or cov[1, 1] > p.max_sigma_alpha ** 2 \
-                or across > p.max_sigma_across ** 2:
-            return None
-        ends = np.array([[r * ca - t0 * sa, r * sa + t0 * ca],
-                         [r * ca - t1 * sa, r * sa + t1 * ca]])
-        return r, a, cov, ends, int(idx.shape[0])
+        sel = (label >= 0).nonzero()[0]
+        if sel.shape[0] < p.min_points:
+            return NO_LINES
+        # Group by line, in beam order within a line (the points are in beam order);
+        # keep the runs of consecutive beams.
+        sel = sel[np.argsort(label[sel], kind="stable")]
+        lab = label[sel]
+        brk = np.empty(sel.shape[0], dtype=bool)
+        brk[0] = True
+        b = beams[sel]
+        np.greater(b[1:] - b[:-1], p.max_gap + 1, out=brk[1:])
+        brk[1:] |= lab[1:] != lab[:-1]
+        run = brk.cumsum() - 1
+        sel = sel[np.bincount(run)[run] >= p.min_run]
+        if sel.shape[0] < p.min_points:
+            return NO_LINES
+        # Order each line's points along it and cut at the gaps. Lines are apart by 100 m
+        # in the sort key (|t| <= the range).
+        lab = label[sel]
+        al = alphas[lab]
+        t = np.cos(al) * y[sel] - np.sin(al) * x[sel]
+        order = np.argsort(t + 100.0 * lab)
+        sel, lab, t = sel[order], lab[order], t[order]
+        brk = np.empty(sel.shape[0], dtype=bool)
+        brk[0] = True
+        np.greater(t[1:] - t[:-1], p.max_gap_length, out=brk[1:])
+        brk[1:] |= lab[1:] != lab[:-1]
+        start = brk.nonzero()[0]
+        size = np.empty_like(start)
+        np.subtract(start[1:], start[:-1], out=size[:-1])
+        size[-1] = sel.shape[0] - start[-1]
+        good = (size >= p.min_points) & ((t[start + size - 1] - t[start]) >= p.min_length)
+        if not good.all():
+            if not good.any():
+                return NO_LINES
+            sel = sel[np.repeat(good, size)]
+            size = size[good]
+            start = np.cumsum(size) - size
+        # Pieces are a handful: per piece, scalar arithmetic beats array calls.
+        px, py, m = x[sel], y[sel], mom[:, sel]
+        if size.shape[0] > 1:
+            # Each piece's fit and extent, then the points within tolerance of another.
+            fit = [_fit_scalar(*c) for c in np.add.reduceat(m, start, axis=1).T.tolist()]
+            r = np.array([f[0] for f in fit])
+            a = np.array([f[1] for f in fit])
+            ca, sa = np.cos(a), np.sin(a)
+            n = sel.shape[0]
+            piece = np.repeat(np.arange(size.shape[0]), size)
+            tp = np.multiply.outer(py, ca)
+            tp -= np.multiply.outer(px, sa)                                    # (n, P)
+            own = tp[np.arange(n), piece]
+            tl = tol[sel][:, None]
+            d = np.multiply.outer(px, ca)
+            d += np.multiply.outer(py, sa)
+            d -= r
+            near = np.abs(d, out=d) <= tl
+            near &= tp >= np.minimum.reduceat(own, start) - tl
+            near &= tp <= np.maximum.reduceat(own, start) + tl
+            near[np.arange(n), piece] = False
+            drop = near.any(axis=1)
+            if drop.any():
+                keep = ~drop
+                count = np.add.reduceat(keep, start)
+                use = count >= p.min_points
+                if not use.any():
+                    return NO_LINES
+                keep &= np.repeat(use, size)
+                px, py, m = px[keep], py[keep], m[:, keep]
+                size = count[use]
+                start = np.cumsum(size) - size
+        # The final fits, their extents and the quality checks.
+        mk = np.add.reduceat(m, start, axis=1).T.tolist()
+        fit = [_fit_scalar(*c) for c in mk]
+        a = np.array([f[1] for f in fit])
+        piece = np.repeat(np.arange(a.shape[0]), size)
+        tq = np.cos(a)[piece] * py - np.sin(a)[piece] * px
+        lo = np.minimum.reduceat(tq, start).tolist()
+        hi = np.maximum.reduceat(tq, start).tolist()
+        max_var_a, max_across = p.max_sigma_alpha ** 2, p.max_sigma_across ** 2
+        rows = []
+        for (rho, alpha, var_a, tc), c, t0, t1, cnt in zip(fit, mk, lo, hi, size.tolist(), strict=True):
+            c00, c01 = 1.0 / c[0] + tc * tc * var_a, tc * var_a
+            # Position sigma across the line at its ends: centroid term plus lever arm.
+            across = c00 - c01 * c01 / var_a + (0.5 * (t1 - t0)) ** 2 * var_a
+            if t1 - t0 < p.min_length or var_a > max_var_a or across > max_across:
+                continue
+            ca, sa = math.cos(alpha), math.sin(alpha)
+            rows.append((rho, alpha, c00 + p.sigma_rho_floor ** 2, c01, c01, var_a + p.sigma_alpha_floor ** 2,
+                         rho * ca - t0 * sa, rho * sa + t0 * ca, rho * ca - t1 * sa, rho * sa + t1 * ca, cnt))
+        if not rows:
+            return NO_LINES
+        out = np.array(rows)
+        return Lines(out[:, 0].copy(), out[:, 1].copy(), out[:, 2:6].reshape(-1, 2, 2),
+                     out[:, 6:10].reshape(-1, 2, 2), out[:, 10].astype(int))
 
 
 def extract_lines(points: np.ndarray, beams: np.ndarray, sigma: np.ndarray,
@@ -335,13 +421,16 @@ class MapLines:
     """The map as infinite lines (collinear segments merged) with their segments.
 
     rho: (M,) [m] >= 0 and alpha: (M,) [rad] of each line in the map frame;
-    segments: (S, 4) [m]; line_of: (S,) index of each segment's line.
+    segments: (S, 4) [m]; line_of: (S,) index of each segment's line; grouped: the
+    segments (S, 4) sorted by line, line m's from index first[m] (M,) on.
     """
 
     rho: np.ndarray
     alpha: np.ndarray
     segments: np.ndarray
     line_of: np.ndarray
+    grouped: np.ndarray
+    first: np.ndarray
 
     @staticmethod
     def from_segments(segments: np.ndarray) -> MapLines:
@@ -359,7 +448,10 @@ class MapLines:
         key = np.round(np.column_stack([rho, np.mod(alpha, TWO_PI)]), 6)
         key[np.isclose(key[:, 1], TWO_PI), 1] = 0.0
         _, first, line_of = np.unique(key, axis=0, return_index=True, return_inverse=True)
-        return MapLines(rho[first], alpha[first], seg, line_of.ravel())
+        line_of = line_of.ravel()
+        order = np.argsort(line_of, kind="stable")
+        starts = np.searchsorted(line_of[order], np.arange(first.shape[0]))
+        return MapLines(rho[first], alpha[first], seg, line_of, seg[order], starts)
 
     def __len__(self) -> int:
         return int(self.rho.shape[0])
@@ -376,7 +468,9 @@ def predict_lines(pose: np.ndarray, lines: MapLines) -> tuple[np.ndarray, np.nda
     ca, sa = np.cos(lines.alpha), np.sin(lines.alpha)
     rho = lines.rho - (pose[0] * ca + pose[1] * sa)
     sgn = np.where(rho < 0.0, -1.0, 1.0)
-    z = np.column_stack([rho * sgn, wrap(lines.alpha - pose[2] + np.where(sgn < 0.0, math.pi, 0.0))])
+    z = np.empty((len(lines), 2))
+    z[:, 0] = rho * sgn
+    z[:, 1] = wrap(lines.alpha - pose[2] + (sgn < 0.0) * math.pi)
     H = np.zeros((len(lines), 2, 3))
     H[:, 0, 0] = -ca * sgn
     H[:, 0, 1] = -sa * sgn
@@ -412,45 +506,55 @@ def associate(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
     map line inside the gate whose segments overlap the observed segment (placed with
     the pose estimate); each map line takes at most one observation (the closest).
     """
+    return _associate(pose, cov, obs, lines, predict_lines(pose, lines), params)
+
+
+def _associate(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
+               predicted: tuple[np.ndarray, np.ndarray], params: EkfParams
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`associate` with the map lines already predicted at pose."""
     n_obs, n_map = len(obs), len(lines)
     match = np.full(n_obs, -1)
     best = np.full(n_obs, np.inf)
     if n_obs == 0 or n_map == 0:
         return match, best
-    z, H = predict_lines(pose, lines)                                   # (M, 2), (M, 2, 3)
-    nu = np.empty((n_obs, n_map, 2))
-    nu[..., 0] = obs.rho[:, None] - z[None, :, 0]
-    nu[..., 1] = wrap(obs.alpha[:, None] - z[None, :, 1])
-    HPH = np.einsum("mij,jk,mlk->mil", H, cov, H)                       # (M, 2, 2)
-    S = HPH[None] + params.inflation * obs.cov[:, None]                 # (L, M, 2, 2)
-    det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    z, H = predicted
+    nu0 = obs.rho[:, None] - z[:, 0]                                    # (L, M)
+    nu1 = wrap(obs.alpha[:, None] - z[:, 1])
+    # S = H P H^T + inflation R, by components: H's rows are (hx, hy, 0) and (0, 0, -1).
+    hx, hy = H[:, 0, 0], H[:, 0, 1]
+    q = params.inflation
+    s00 = (hx * hx * cov[0, 0] + 2.0 * hx * hy * cov[0, 1] + hy * hy * cov[1, 1]) \
+        + q * obs.cov[:, 0, 0][:, None]
+    s01 = -(hx * cov[0, 2] + hy * cov[1, 2]) + q * obs.cov[:, 0, 1][:, None]
+    s11 = cov[2, 2] + q * obs.cov[:, 1, 1][:, None]
+    det = s00 * s11 - s01 * s01
     with np.errstate(divide="ignore", invalid="ignore"):
-        d2 = (S[..., 1, 1] * nu[..., 0] ** 2 - 2.0 * S[..., 0, 1] * nu[..., 0] * nu[..., 1]
-              + S[..., 0, 0] * nu[..., 1] ** 2) / det
-    d2 = np.where(det > 0.0, d2, np.inf)
-    # Overlap along the observed segment (world frame) with each map segment.
+        d2 = (s11 * nu0 * nu0 - 2.0 * s01 * nu0 * nu1 + s00 * nu1 * nu1) / det
+    # Overlap along the observed segment (world frame) with each map line's segments.
     c, s = math.cos(pose[2]), math.sin(pose[2])
     ends = obs.endpoints @ np.array([[c, s], [-s, c]]) + pose[:2]       # (L, 2, 2)
     e0 = ends[:, 0]
     along = ends[:, 1] - e0
-    length = np.linalg.norm(along, axis=1)
+    length = np.hypot(along[:, 0], along[:, 1])
     u = along / np.maximum(length, 1e-12)[:, None]
-    seg = lines.segments
-    ta = ((seg[None, :, 0:2] - e0[:, None]) * u[:, None]).sum(axis=2)  # (L, S)
-    tb = ((seg[None, :, 2:4] - e0[:, None]) * u[:, None]).sum(axis=2)
+    seg = lines.grouped
+    ta = (seg[:, 0] - e0[:, 0:1]) * u[:, 0:1] + (seg[:, 1] - e0[:, 1:2]) * u[:, 1:2]   # (L, S)
+    tb = (seg[:, 2] - e0[:, 0:1]) * u[:, 0:1] + (seg[:, 3] - e0[:, 1:2]) * u[:, 1:2]
     ov = np.minimum(length[:, None], np.maximum(ta, tb)) - np.maximum(0.0, np.minimum(ta, tb))
-    overlap = np.full((n_obs, n_map), -np.inf)
-    np.maximum.at(overlap, (np.repeat(np.arange(n_obs), seg.shape[0]),
-                            np.tile(lines.line_of, n_obs)), ov.ravel())
-    ok = (d2 < params.gate) & (overlap >= params.overlap * length[:, None])
+    overlap = np.maximum.reduceat(ov, lines.first, axis=1)              # (L, M)
+    ok = (det > 0.0) & (d2 < params.gate) & (overlap >= params.overlap * length[:, None])
     d2 = np.where(ok, d2, np.inf)
     cand = d2.argmin(axis=1)
     dist = d2[np.arange(n_obs), cand]
-    for i in np.argsort(dist):
-        if not np.isfinite(dist[i]):
+    taken: set[int] = set()
+    for i in np.argsort(dist).tolist():
+        if not math.isfinite(dist[i]):
             break
-        if cand[i] not in match:
-            match[i] = cand[i]
+        j = int(cand[i])
+        if j not in taken:
+            taken.add(j)
+            match[i] = j
             best[i] = dist[i]
     return match, best
 
@@ -459,27 +563,47 @@ def correct(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
             match: np.ndarray, params: EkfParams = EkfParams()) -> tuple[np.ndarray, np.ndarray]:
     """EKF update of pose (3,) and cov (3, 3) with the matched lines (one stacked update
     of the 2k innovations, Joseph form). Returns the new pose and covariance."""
-    sel = np.flatnonzero(match >= 0)
+    return _correct(pose, cov, obs, predict_lines(pose, lines), match, params)
+
+
+def _correct(pose: np.ndarray, cov: np.ndarray, obs: Lines,
+             predicted: tuple[np.ndarray, np.ndarray], match: np.ndarray, params: EkfParams
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`correct` with the map lines already predicted at pose."""
+    sel = (match >= 0).nonzero()[0]
     if sel.shape[0] == 0:
         return pose, cov
-    z, Hm = predict_lines(pose, lines)
+    z, Hm = predicted
     m = match[sel]
-    nu = np.empty((sel.shape[0], 2))
+    k = sel.shape[0]
+    nu = np.empty((k, 2))
     nu[:, 0] = obs.rho[sel] - z[m, 0]
     nu[:, 1] = wrap(obs.alpha[sel] - z[m, 1])
     H = Hm[m].reshape(-1, 3)                                            # (2k, 3)
-    k2 = H.shape[0]
-    Rm = np.zeros((k2, k2))
-    j = np.arange(sel.shape[0])
-    Rm.reshape(sel.shape[0], 2, sel.shape[0], 2)[j, :, j, :] = params.inflation * obs.cov[sel]
+    Rm = np.zeros((k, 2, k, 2))
+    j = np.arange(k)
+    Rm[j, :, j, :] = params.inflation * obs.cov[sel]
+    Rm = Rm.reshape(2 * k, 2 * k)
     PHt = cov @ H.T
-    S = H @ PHt + Rm
+    S = H @ PHt
+    S += Rm
     K = np.linalg.solve(S, PHt.T).T                                     # (3, 2k)
     new = pose + K @ nu.ravel()
     new[2] = wrap(float(new[2]))
     A = np.eye(3) - K @ H
     P = A @ cov @ A.T + K @ Rm @ K.T
     return new, 0.5 * (P + P.T)
+
+
+def update(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
+           params: EkfParams = EkfParams()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`associate` then :func:`correct` at pose (the map predicted once).
+
+    returns the new pose (3,), covariance (3, 3) and the match (L,)."""
+    predicted = predict_lines(pose, lines)
+    match, _ = _associate(pose, cov, obs, lines, predicted, params)
+    new, P = _correct(pose, cov, obs, predicted, match, params)
+    return new, P, match
 
 
 # --------------------------------------------------------------------- odometry

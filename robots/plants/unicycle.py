@@ -293,8 +293,7 @@ class Unicycle:
             sigma = self.sensor.sigma(np.hypot(pts[:, 0], pts[:, 1]))
             lines = self._extract(pts, beams, np.maximum(sigma, 1e-3))
             est = np.array(self._est)
-            match, _ = loc.associate(est, self._cov, lines, self._map_lines, self.ekf)
-            est, self._cov = loc.correct(est, self._cov, lines, self._map_lines, match, self.ekf)
+            est, self._cov, match = loc.update(est, self._cov, lines, self._map_lines, self.ekf)
             self._est = [float(est[0]), float(est[1]), float(est[2])]
             self._restart_pending()
             self._lines = lines
