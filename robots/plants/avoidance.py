@@ -76,7 +76,9 @@ def median_filter(r: np.ndarray, window: int) -> np.ndarray:
     """(B,) running median over ``window`` beams (odd; the ends keep their own values)."""
     h = window // 2
     out = r.copy()
-    out[h:r.shape[0] - h] = np.median(np.lib.stride_tricks.sliding_window_view(r, 2 * h + 1), axis=1)
+    # The median of an odd window is its middle order statistic (a partial sort).
+    out[h:r.shape[0] - h] = np.partition(np.lib.stride_tricks.sliding_window_view(r, 2 * h + 1), h,
+                                         axis=1)[:, h]
     return out
 
 

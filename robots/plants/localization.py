@@ -197,6 +197,11 @@ def _fit(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float, np.
     return rho, alpha, cov
 
 
+# Rows of the per-point data of :class:`HoughExtractor`.
+_W, _WX, _WY, _WXX, _WYY, _WXY, _X, _Y, _TOL, _BEAM, _LABEL = range(11)
+_ROWS = 11
+
+
 class HoughExtractor:
     """Line extraction by Hough transform plus weighted least-squares refit.
 
@@ -262,13 +267,25 @@ class HoughExtractor:
             scaled += self._cell_shift
             np.copyto(flat, scaled, casting="unsafe")
         acc = np.bincount(flat.ravel(), minlength=self._size)
+        # Per point, packed so that one gather selects everything: the moments of the
+        # weighted fit (w = 1 / sigma^2), the coordinates, the inlier tolerance, the beam
+        # and the label of the line that took it (-1: none).
+        data = np.empty((_ROWS, k))
         x, y = points[:, 0], points[:, 1]
-        w = 1.0 / (sigma * sigma)
-        wx, wy = w * x, w * y
-        mom = np.stack([w, wx, wy, wx * x, wy * y, wx * y])               # (6, K)
+        w = np.divide(1.0, sigma * sigma, out=data[_W])
+        wx = np.multiply(w, x, out=data[_WX])
+        wy = np.multiply(w, y, out=data[_WY])
+        np.multiply(wx, x, out=data[_WXX])
+        np.multiply(wy, y, out=data[_WYY])
+        np.multiply(wx, y, out=data[_WXY])
+        data[_X] = x
+        data[_Y] = y
+        tol = np.minimum(p.inlier_sigmas * sigma, p.max_inlier, out=data[_TOL])
+        data[_BEAM] = beams
+        label = data[_LABEL]
+        label.fill(-1.0)
+        mom = data[:6]
         alive = np.ones(k, dtype=bool)
-        label = np.full(k, -1, dtype=np.intp)
-        tol = np.minimum(p.inlier_sigmas * sigma, p.max_inlier)
         claim_tol = np.maximum(tol, 0.5 * p.rho_step * 1.001)
         alphas: list[float] = []
         for _ in range(p.max_lines):
@@ -291,12 +308,11 @@ class HoughExtractor:
             alive[gone] = False
             # The peak's voters are always claimed; this only guarantees progress.
             acc[cell] = min(int(acc[cell]), 0)
-        return self._lines(x, y, mom, tol, beams, label, np.array(alphas))
+        return self._lines(data, np.array(alphas))
 
-    def _lines(self, x: np.ndarray, y: np.ndarray, mom: np.ndarray, tol: np.ndarray,
-               beams: np.ndarray, label: np.ndarray, alphas: np.ndarray) -> Lines:
-        """The lines from the points labelled with the infinite line that took them
-        (-1: none), all lines at once.
+    def _lines(self, data: np.ndarray, alphas: np.ndarray) -> Lines:
+        """The lines from the points (packed as in :meth:`__call__`) labelled with the
+        infinite line that took them, all lines at once.
 
         - inliers in runs of fewer than ``min_run`` consecutive beams are dropped;
         - each line's inliers are split into pieces where they leave a gap over
@@ -311,62 +327,67 @@ class HoughExtractor:
           are dropped.
         """
         p = self.params
-        sel = (label >= 0).nonzero()[0]
+        sel = (data[_LABEL] >= 0.0).nonzero()[0]
         if sel.shape[0] < p.min_points:
             return NO_LINES
         # Group by line, in beam order within a line (the points are in beam order);
         # keep the runs of consecutive beams.
-        sel = sel[np.argsort(label[sel], kind="stable")]
-        lab = label[sel]
-        brk = np.empty(sel.shape[0], dtype=bool)
+        d = data[:, sel[np.argsort(data[_LABEL, sel], kind="stable")]]
+        lab = d[_LABEL]
+        n = sel.shape[0]
+        brk = np.empty(n, dtype=bool)
         brk[0] = True
-        b = beams[sel]
+        b = d[_BEAM]
         np.greater(b[1:] - b[:-1], p.max_gap + 1, out=brk[1:])
         brk[1:] |= lab[1:] != lab[:-1]
         run = brk.cumsum() - 1
-        sel = sel[np.bincount(run)[run] >= p.min_run]
-        if sel.shape[0] < p.min_points:
-            return NO_LINES
-        # Order each line's points along it and cut at the gaps. Lines are apart by 100 m
-        # in the sort key (|t| <= the range).
-        lab = label[sel]
-        al = alphas[lab]
-        t = np.cos(al) * y[sel] - np.sin(al) * x[sel]
+        ok = np.bincount(run)[run] >= p.min_run
+        if not ok.all():
+            d = d[:, ok]
+            n = d.shape[1]
+            if n < p.min_points:
+                return NO_LINES
+        # Order each line's points along it (lines are 100 m apart in the sort key:
+        # |t| <= the range).
+        lab = d[_LABEL].astype(np.intp)
+        ca, sa = np.cos(alphas), np.sin(alphas)
+        t = ca[lab] * d[_Y] - sa[lab] * d[_X]
         order = np.argsort(t + 100.0 * lab)
-        sel, lab, t = sel[order], lab[order], t[order]
-        brk = np.empty(sel.shape[0], dtype=bool)
+        d, lab, t = d[:, order], lab[order], t[order]
+        brk = np.empty(n, dtype=bool)
         brk[0] = True
-        np.greater(t[1:] - t[:-1], p.max_gap_length, out=brk[1:])
-        brk[1:] |= lab[1:] != lab[:-1]
+        np.not_equal(lab[1:], lab[:-1], out=brk[1:])
+        # Cut at the gaps along each line.
+        brk[1:] |= (t[1:] - t[:-1]) > p.max_gap_length
         start = brk.nonzero()[0]
         size = np.empty_like(start)
         np.subtract(start[1:], start[:-1], out=size[:-1])
-        size[-1] = sel.shape[0] - start[-1]
+        size[-1] = n - start[-1]
         good = (size >= p.min_points) & ((t[start + size - 1] - t[start]) >= p.min_length)
         if not good.all():
             if not good.any():
                 return NO_LINES
-            sel = sel[np.repeat(good, size)]
+            d = d[:, np.repeat(good, size)]
             size = size[good]
             start = np.cumsum(size) - size
         # Pieces are a handful: per piece, scalar arithmetic beats array calls.
-        px, py, m = x[sel], y[sel], mom[:, sel]
         if size.shape[0] > 1:
             # Each piece's fit and extent, then the points within tolerance of another.
-            fit = [_fit_scalar(*c) for c in np.add.reduceat(m, start, axis=1).T.tolist()]
+            fit = [_fit_scalar(*c) for c in np.add.reduceat(d[:6], start, axis=1).T.tolist()]
             r = np.array([f[0] for f in fit])
             a = np.array([f[1] for f in fit])
             ca, sa = np.cos(a), np.sin(a)
-            n = sel.shape[0]
+            n = d.shape[1]
+            px, py = d[_X], d[_Y]
             piece = np.repeat(np.arange(size.shape[0]), size)
             tp = np.multiply.outer(py, ca)
             tp -= np.multiply.outer(px, sa)                                    # (n, P)
             own = tp[np.arange(n), piece]
-            tl = tol[sel][:, None]
-            d = np.multiply.outer(px, ca)
-            d += np.multiply.outer(py, sa)
-            d -= r
-            near = np.abs(d, out=d) <= tl
+            tl = d[_TOL][:, None]
+            e = np.multiply.outer(px, ca)
+            e += np.multiply.outer(py, sa)
+            e -= r
+            near = np.abs(e, out=e) <= tl
             near &= tp >= np.minimum.reduceat(own, start) - tl
             near &= tp <= np.maximum.reduceat(own, start) + tl
             near[np.arange(n), piece] = False
@@ -378,15 +399,15 @@ class HoughExtractor:
                 if not use.any():
                     return NO_LINES
                 keep &= np.repeat(use, size)
-                px, py, m = px[keep], py[keep], m[:, keep]
+                d = d[:, keep]
                 size = count[use]
                 start = np.cumsum(size) - size
         # The final fits, their extents and the quality checks.
-        mk = np.add.reduceat(m, start, axis=1).T.tolist()
+        mk = np.add.reduceat(d[:6], start, axis=1).T.tolist()
         fit = [_fit_scalar(*c) for c in mk]
         a = np.array([f[1] for f in fit])
         piece = np.repeat(np.arange(a.shape[0]), size)
-        tq = np.cos(a)[piece] * py - np.sin(a)[piece] * px
+        tq = np.cos(a)[piece] * d[_Y] - np.sin(a)[piece] * d[_X]
         lo = np.minimum.reduceat(tq, start).tolist()
         hi = np.maximum.reduceat(tq, start).tolist()
         max_var_a, max_across = p.max_sigma_alpha ** 2, p.max_sigma_across ** 2
@@ -397,9 +418,10 @@ class HoughExtractor:
             across = c00 - c01 * c01 / var_a + (0.5 * (t1 - t0)) ** 2 * var_a
             if t1 - t0 < p.min_length or var_a > max_var_a or across > max_across:
                 continue
-            ca, sa = math.cos(alpha), math.sin(alpha)
+            ca_, sa_ = math.cos(alpha), math.sin(alpha)
             rows.append((rho, alpha, c00 + p.sigma_rho_floor ** 2, c01, c01, var_a + p.sigma_alpha_floor ** 2,
-                         rho * ca - t0 * sa, rho * sa + t0 * ca, rho * ca - t1 * sa, rho * sa + t1 * ca, cnt))
+                         rho * ca_ - t0 * sa_, rho * sa_ + t0 * ca_, rho * ca_ - t1 * sa_, rho * sa_ + t1 * ca_,
+                         cnt))
         if not rows:
             return NO_LINES
         out = np.array(rows)

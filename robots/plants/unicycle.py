@@ -84,7 +84,10 @@ class OdometryNoise:
 
 
 def point_ahead(ux: float, uy: float, theta: float, offset: float) -> tuple[float, float]:
-    """(v [m/s], omega [rad/s]) making the point ``offset`` [m] ahead move with (ux, uy)."""
+    """(v [m/s], omega [rad/s]) making the point ``offset`` [m] ahead move with (ux, uy).
+
+    The specification of the low-level controller; :meth:`Unicycle.apply` inlines it
+    (and :func:`saturate`) in its 10 ms loop, and a test holds the two equal."""
     c, s = math.cos(theta), math.sin(theta)
     return ux * c + uy * s, (uy * c - ux * s) / offset
 
@@ -192,9 +195,12 @@ class Unicycle:
         n = max(1, math.ceil(dt / rb.fine_step - 1e-9))
         h = dt / n
         b = rb.wheel_base
+        half_b = 0.5 * b
         a_step = rb.max_wheel_accel * h
+        v_max = rb.max_wheel_speed
+        offset = rb.offset
         noise = self.odometry.noise
-        z = self._rng.standard_normal((n, 2)) if noise > 0.0 else np.zeros((n, 2))
+        z = self._rng.standard_normal(2 * n).tolist() if noise > 0.0 else [0.0] * (2 * n)
         slip_r, slip_l = float(self._slip[0]), float(self._slip[1])
         ux0, uy0 = float(u[0]), float(u[1])
         period = self.sensor.period
@@ -202,62 +208,84 @@ class Unicycle:
         ex, ey, eth = self._est
         vr, vl = self._wheels
         pend = self._pending
-        world, rid = self.world, self.robot_id
-        trav = 0.0
+        cos, sin, sqrt = math.cos, math.sin, math.sqrt
+        t = self._t
+        v, om = self._vw
+        # Odometry since the last flush into pend, in locals (this loop runs every 10 ms).
+        sr = sl = ar = al = trav = 0.0
         for k in range(n):
-            if self._t >= self._next_scan - 1e-9:
+            if t >= self._next_scan - 1e-9:
+                pend[3] += sr
+                pend[4] += sl
+                pend[5] += ar
+                pend[6] += al
+                sr = sl = ar = al = 0.0
                 self._travel += trav
                 trav = 0.0
+                self._t = t
                 self._true = [x, y, th]
                 self._est = [ex, ey, eth]
                 self._wheels = [vr, vl]
                 self._sense()
                 ex, ey, eth = self._est
-                while self._next_scan <= self._t + 1e-9:
+                while self._next_scan <= t + 1e-9:
                     self._next_scan += period
             ux, uy = ux0, uy0
             rep = self._rep
-            # avoidance.blend, inlined with floats: this loop runs every 10 ms.
+            # avoidance.blend, inlined with floats.
             if rep.weight > 0.0:
                 nx, ny = float(rep.direction[0]), float(rep.direction[1])
                 toward = max(0.0, -(ux * nx + uy * ny))
                 push = rep.weight * (toward + self.avoidance.gain)  # type: ignore[union-attr]
                 ux += push * nx
                 uy += push * ny
-            v, om = saturate(*point_ahead(ux, uy, eth, rb.offset), rb)
-            self._vw = (v, om)
-            tr, tl = v + 0.5 * b * om, v - 0.5 * b * om
+            # Point ahead: (v, omega) making the point ``offset`` ahead of the axle move with
+            # (ux, uy); then both scaled together so that neither wheel exceeds its limit.
+            c, s = cos(eth), sin(eth)
+            v = ux * c + uy * s
+            om = (uy * c - ux * s) / offset
+            half = half_b * om
+            peak = max(abs(v + half), abs(v - half))
+            if peak > v_max:
+                v, om = v * (v_max / peak), om * (v_max / peak)
+            tr, tl = v + half_b * om, v - half_b * om
             vr0, vl0 = vr, vl
             vr += min(max(tr - vr, -a_step), a_step)
             vl += min(max(tl - vl, -a_step), a_step)
             # Exact for the piecewise-constant acceleration the limit produces.
             er, el = 0.5 * (vr0 + vr) * h, 0.5 * (vl0 + vl) * h
             # Ground distances: scale (slip) error and a random walk in the distance.
-            gr = er * slip_r + noise * math.sqrt(abs(er)) * z[k, 0]
-            gl = el * slip_l + noise * math.sqrt(abs(el)) * z[k, 1]
+            gr = er * slip_r + noise * sqrt(abs(er)) * z[2 * k]
+            gl = el * slip_l + noise * sqrt(abs(el)) * z[2 * k + 1]
             ds = 0.5 * (gr + gl)
             dth = (gr - gl) / b
             mid = th + 0.5 * dth
-            x += ds * math.cos(mid)
-            y += ds * math.sin(mid)
+            x += ds * cos(mid)
+            y += ds * sin(mid)
             th += dth
             ds = 0.5 * (er + el)
             dth = (er - el) / b
             mid = eth + 0.5 * dth
-            ex += ds * math.cos(mid)
-            ey += ds * math.sin(mid)
+            ex += ds * cos(mid)
+            ey += ds * sin(mid)
             eth += dth
-            pend[3] += er
-            pend[4] += el
-            pend[5] += abs(er)
-            pend[6] += abs(el)
+            sr += er
+            sl += el
+            ar += abs(er)
+            al += abs(el)
             trav += abs(er) + abs(el)
-            self._t += h
+            t += h
+        pend[3] += sr
+        pend[4] += sl
+        pend[5] += ar
+        pend[6] += al
+        self._t = t
+        self._vw = (v, om)
         self._true = [x, y, th]
         self._est = [ex, ey, eth]
         self._wheels = [vr, vl]
         self._travel += trav
-        world.set_pose(rid, np.array(self._true))
+        self.world.set_pose(self.robot_id, np.array(self._true))
 
     # -------------------------------------------------------------------- internals
 
@@ -290,7 +318,7 @@ class Unicycle:
             self._travel = 0.0
             self._flush()
             pts, beams = lz.scan_points(ranges, self.sensor)
-            sigma = self.sensor.sigma(np.hypot(pts[:, 0], pts[:, 1]))
+            sigma = self.sensor.sigma(ranges[beams])
             lines = self._extract(pts, beams, np.maximum(sigma, 1e-3))
             est = np.array(self._est)
             est, self._cov, match = loc.update(est, self._cov, lines, self._map_lines, self.ekf)

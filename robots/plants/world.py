@@ -62,10 +62,15 @@ class World:
 
     def others(self, i: int) -> np.ndarray:
         """(N-1, 3) the true poses of every robot but i, in id order (NaN rows if unknown)."""
-        return np.delete(self._poses, i, axis=0)
+        keep = np.ones(self._poses.shape[0], dtype=bool)
+        keep[i] = False
+        return self._poses[keep]
 
     def circles(self, i: int) -> np.ndarray:
         """(M, 3) [x, y, radius] of the known robots other than i, as the laser sees them."""
-        o = self.others(i)
-        o = o[np.isfinite(o[:, 0]) & np.isfinite(o[:, 1])]
-        return np.column_stack([o[:, 0], o[:, 1], np.full(len(o), self.radius)])
+        keep = np.isfinite(self._poses[:, 0])
+        keep &= np.isfinite(self._poses[:, 1])
+        keep[i] = False
+        c = self._poses[keep]
+        c[:, 2] = self.radius
+        return c

@@ -143,6 +143,16 @@ def test_saturation_respects_the_wheels_and_keeps_the_ratio(v, om):
         assert (sv, so) == (v, om)
 
 
+@relaxed
+@given(theta=st.floats(-math.pi, math.pi), ux=st.floats(-1.0, 1.0), uy=st.floats(-1.0, 1.0))
+def test_the_plant_commands_what_point_ahead_and_saturate_specify(theta, ux, uy):
+    plant = open_floor([0.5, -0.2, theta])
+    plant.apply(np.array([ux, uy]), K3.fine_step)         # one integration step
+    v, om = saturate(*point_ahead(ux, uy, theta, K3.offset), K3)
+    tel = plant.telemetry()
+    assert (tel["v"], tel["omega"]) == pytest.approx((v, om), rel=1e-12, abs=1e-12)
+
+
 def test_exact_odometry_dead_reckons_exactly_and_noise_makes_it_drift():
     exact = open_floor([0.0, 0.0, 0.0])
     drive(exact, (0.1, 0.05), 20.0)
