@@ -583,38 +583,64 @@ def _associate(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
 
 def correct(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
             match: np.ndarray, params: EkfParams = EkfParams()) -> tuple[np.ndarray, np.ndarray]:
-    """EKF update of pose (3,) and cov (3, 3) with the matched lines (one stacked update
-    of the 2k innovations, Joseph form). Returns the new pose and covariance."""
+    """EKF update of pose (3,) and cov (3, 3) with the matched lines, all at once.
+    Returns the new pose and covariance.
+
+    The update is the stacked one of the 2k innovations (gain K = P H^T S^-1) in its
+    information form, the same posterior without the 2k x 2k system: the lines'
+    covariances R_j (inflated by ``params.inflation``) being independent,
+    P+ = (P^-1 + sum_j H_j^T R_j^-1 H_j)^-1 and x+ = x + P+ sum_j H_j^T R_j^-1 nu_j.
+    """
     return _correct(pose, cov, obs, predict_lines(pose, lines), match, params)
+
+
+def _inv_sym3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float
+              ) -> tuple[float, float, float, float, float, float]:
+    """The inverse of a symmetric positive definite 3 x 3 matrix (upper triangle in and out)."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    d = a00 * c00 + a01 * c01 + a02 * c02
+    return (c00 / d, c01 / d, c02 / d, (a00 * a22 - a02 * a02) / d, (a01 * a02 - a00 * a12) / d,
+            (a00 * a11 - a01 * a01) / d)
 
 
 def _correct(pose: np.ndarray, cov: np.ndarray, obs: Lines,
              predicted: tuple[np.ndarray, np.ndarray], match: np.ndarray, params: EkfParams
              ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`correct` with the map lines already predicted at pose."""
+    """:func:`correct` with the map lines already predicted at pose (in scalars: a few
+    matches and 3 x 3 matrices cost more in array calls than in arithmetic)."""
     sel = (match >= 0).nonzero()[0]
     if sel.shape[0] == 0:
         return pose, cov
-    z, Hm = predicted
+    z, H = predicted
     m = match[sel]
-    k = sel.shape[0]
-    nu = np.empty((k, 2))
-    nu[:, 0] = obs.rho[sel] - z[m, 0]
-    nu[:, 1] = wrap(obs.alpha[sel] - z[m, 1])
-    H = Hm[m].reshape(-1, 3)                                            # (2k, 3)
-    Rm = np.zeros((k, 2, k, 2))
-    j = np.arange(k)
-    Rm[j, :, j, :] = params.inflation * obs.cov[sel]
-    Rm = Rm.reshape(2 * k, 2 * k)
-    PHt = cov @ H.T
-    S = H @ PHt
-    S += Rm
-    K = np.linalg.solve(S, PHt.T).T                                     # (3, 2k)
-    new = pose + K @ nu.ravel()
-    new[2] = wrap(float(new[2]))
-    A = np.eye(3) - K @ H
-    P = A @ cov @ A.T + K @ Rm @ K.T
-    return new, 0.5 * (P + P.T)
+    nu0 = (obs.rho[sel] - z[m, 0]).tolist()
+    nu1 = wrap(obs.alpha[sel] - z[m, 1]).tolist()
+    R = (obs.cov[sel] * params.inflation).reshape(-1, 4).tolist()
+    # H_j's rows are (hx, hy, 0) and (0, 0, -1).
+    hxy = H[m, 0, :2].tolist()
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = cov.tolist()
+    i00, i01, i02, i11, i12, i22 = _inv_sym3(p00, p01, p02, p11, p12, p22)
+    b0 = b1 = b2 = 0.0
+    for (r00, r01, _, r11), (hx, hy), n0, n1 in zip(R, hxy, nu0, nu1, strict=True):
+        det = r00 * r11 - r01 * r01
+        a, b, c = r11 / det, -r01 / det, r00 / det                       # R_j^-1
+        i00 += a * hx * hx
+        i01 += a * hx * hy
+        i11 += a * hy * hy
+        i02 -= b * hx
+        i12 -= b * hy
+        i22 += c
+        g0, g1 = a * n0 + b * n1, b * n0 + c * n1                       # R_j^-1 nu_j
+        b0 += hx * g0
+        b1 += hy * g0
+        b2 -= g1
+    q00, q01, q02, q11, q12, q22 = _inv_sym3(i00, i01, i02, i11, i12, i22)
+    x = float(pose[0]) + q00 * b0 + q01 * b1 + q02 * b2
+    y = float(pose[1]) + q01 * b0 + q11 * b1 + q12 * b2
+    th = float(wrap(float(pose[2]) + q02 * b0 + q12 * b1 + q22 * b2))
+    return np.array([x, y, th]), np.array([[q00, q01, q02], [q01, q11, q12], [q02, q12, q22]])
 
 
 def update(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
@@ -659,13 +685,23 @@ def propagate(cov: np.ndarray, theta0: float, dx: float, dy: float, ds_r: float,
     ds = 0.5 * (ds_r + ds_l)
     phi = theta0 + 0.5 * (ds_r - ds_l) / b
     c, s = math.cos(phi), math.sin(phi)
-    F = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
     k = ds / (2.0 * b)
-    G = np.array([[0.5 * c - k * s, 0.5 * c + k * s],
-                  [0.5 * s + k * c, 0.5 * s - k * c],
-                  [1.0 / b, -1.0 / b]])
+    # G, row by row (right wheel, left wheel); Q = diag(qr, ql).
+    g0r, g0l = 0.5 * c - k * s, 0.5 * c + k * s
+    g1r, g1l = 0.5 * s + k * c, 0.5 * s - k * c
+    g2r, g2l = 1.0 / b, -1.0 / b
     q = params.noise ** 2
-    Q = np.diag([q * travelled_r + (params.slip * ds_r) ** 2,
-                 q * travelled_l + (params.slip * ds_l) ** 2])
-    P = F @ cov @ F.T + G @ Q @ G.T
-    return 0.5 * (P + P.T)
+    qr = q * travelled_r + (params.slip * ds_r) ** 2
+    ql = q * travelled_l + (params.slip * ds_l) ** 2
+    # F P F^T with F = [[1, 0, -dy], [0, 1, dx], [0, 0, 1]], plus G Q G^T, in scalars (a
+    # 3 x 3 product costs more in array calls than in arithmetic). P is symmetric.
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = cov.tolist()
+    r00, r01, r02 = p00 - dy * p02, p01 - dy * p12, p02 - dy * p22
+    r11, r12 = p11 + dx * p12, p12 + dx * p22
+    a00 = r00 - dy * r02 + g0r * g0r * qr + g0l * g0l * ql
+    a01 = r01 + dx * r02 + g0r * g1r * qr + g0l * g1l * ql
+    a02 = r02 + g0r * g2r * qr + g0l * g2l * ql
+    a11 = r11 + dx * r12 + g1r * g1r * qr + g1l * g1l * ql
+    a12 = r12 + g1r * g2r * qr + g1l * g2l * ql
+    a22 = p22 + g2r * g2r * qr + g2l * g2l * ql
+    return np.array([[a00, a01, a02], [a01, a11, a12], [a02, a12, a22]])
