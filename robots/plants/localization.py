@@ -28,6 +28,7 @@ rad, lengths in m; poses are [x, y, theta] in the map frame.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -478,6 +479,13 @@ class MapLines:
     def __len__(self) -> int:
         return int(self.rho.shape[0])
 
+    @functools.cached_property
+    def by_line(self) -> list[list[tuple[float, float, float, float]]]:
+        """Each line's segments as (x0, y0, x1, y1) tuples [m]."""
+        seg = self.grouped.tolist()
+        stops = [*self.first.tolist()[1:], len(seg)]
+        return [[tuple(q) for q in seg[a:b]] for a, b in zip(self.first.tolist(), stops, strict=True)]
+
 
 def predict_lines(pose: np.ndarray, lines: MapLines) -> tuple[np.ndarray, np.ndarray]:
     """The map lines as the sensor at pose (3,) would see them.
@@ -553,30 +561,39 @@ def _associate(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
     det = s00 * s11 - s01 * s01
     with np.errstate(divide="ignore", invalid="ignore"):
         d2 = (s11 * nu0 * nu0 - 2.0 * s01 * nu0 * nu1 + s00 * nu1 * nu1) / det
-    # Overlap along the observed segment (world frame) with each map line's segments.
+    # The gate first; then, for the few pairs inside it, the overlap along the observed
+    # segment (placed in the world with the pose) with the map line's segments.
+    ii, jj = ((d2 < params.gate) & (det > 0.0)).nonzero()
+    if ii.shape[0] == 0:
+        return match, best
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    ends = obs.endpoints @ np.array([[c, s], [-s, c]]) + pose[:2]       # (L, 2, 2)
-    e0 = ends[:, 0]
-    along = ends[:, 1] - e0
-    length = np.hypot(along[:, 0], along[:, 1])
-    u = along / np.maximum(length, 1e-12)[:, None]
-    seg = lines.grouped
-    ta = (seg[:, 0] - e0[:, 0:1]) * u[:, 0:1] + (seg[:, 1] - e0[:, 1:2]) * u[:, 1:2]   # (L, S)
-    tb = (seg[:, 2] - e0[:, 0:1]) * u[:, 0:1] + (seg[:, 3] - e0[:, 1:2]) * u[:, 1:2]
-    ov = np.minimum(length[:, None], np.maximum(ta, tb)) - np.maximum(0.0, np.minimum(ta, tb))
-    overlap = np.maximum.reduceat(ov, lines.first, axis=1)              # (L, M)
-    ok = (det > 0.0) & (d2 < params.gate) & (overlap >= params.overlap * length[:, None])
-    d2 = np.where(ok, d2, np.inf)
-    cand = d2.argmin(axis=1)
-    dist = d2[np.arange(n_obs), cand]
+    px, py = float(pose[0]), float(pose[1])
+    ends = obs.endpoints.reshape(-1, 4).tolist()
+    by_line = lines.by_line
+    dist = [math.inf] * n_obs
+    cand = [-1] * n_obs
+    for i, j, dd in zip(ii.tolist(), jj.tolist(), d2[ii, jj].tolist(), strict=True):
+        if dd >= dist[i]:
+            continue
+        x0, y0, x1, y1 = ends[i]
+        wx, wy = px + c * x0 - s * y0, py + s * x0 + c * y0
+        ax, ay = c * (x1 - x0) - s * (y1 - y0), s * (x1 - x0) + c * (y1 - y0)
+        length = math.hypot(ax, ay)
+        ux, uy = ax / max(length, 1e-12), ay / max(length, 1e-12)
+        overlap = -math.inf
+        for sx0, sy0, sx1, sy1 in by_line[j]:
+            ta = (sx0 - wx) * ux + (sy0 - wy) * uy
+            tb = (sx1 - wx) * ux + (sy1 - wy) * uy
+            overlap = max(overlap, min(length, max(ta, tb)) - max(0.0, min(ta, tb)))
+        if overlap >= params.overlap * length:
+            dist[i], cand[i] = dd, j
     taken: set[int] = set()
-    for i in np.argsort(dist).tolist():
+    for i in sorted(range(n_obs), key=dist.__getitem__):
         if not math.isfinite(dist[i]):
             break
-        j = int(cand[i])
-        if j not in taken:
-            taken.add(j)
-            match[i] = j
+        if cand[i] not in taken:
+            taken.add(cand[i])
+            match[i] = cand[i]
             best[i] = dist[i]
     return match, best
 
