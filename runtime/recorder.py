@@ -30,6 +30,7 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+import orjson
 from mcap.writer import CompressionType, IndexType, Writer
 
 __all__ = ["Recorder", "infer_schema", "to_jsonable"]
@@ -40,11 +41,12 @@ _BUFFER_BYTES = 1 << 16
 
 
 def _default(obj: Any) -> Any:
-    # Called by the JSON encoder only for types it does not know.
+    # Called by the JSON encoder only for what it does not encode itself (orjson: arrays
+    # that are not C-contiguous or of an unusual dtype, sets, paths).
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        return to_jsonable(obj)
     if isinstance(obj, np.generic):
-        return obj.item()
+        return to_jsonable(obj.item())
     if isinstance(obj, (tuple, set, frozenset)):
         return list(obj)
     if isinstance(obj, Path):
@@ -82,16 +84,20 @@ def to_jsonable(value: Any) -> Any:
     return value
 
 
-_ENCODER = json.JSONEncoder(allow_nan=False, default=_default, separators=(",", ":"))
+# orjson writes NaN and infinities as null, numpy arrays and scalars natively, and is
+# several times faster than the standard library's encoder (the recorder runs every tick).
+_OPTIONS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
 def encode(message: Mapping[str, Any]) -> bytes:
     """JSON bytes of one message (numpy accepted, non-finite numbers as null)."""
     try:
-        return _ENCODER.encode(message).encode()
-    except ValueError:
-        # Only messages holding NaN or inf pay for the walk.
-        return _ENCODER.encode(to_jsonable(message)).encode()
+        return orjson.dumps(message, default=_default, option=_OPTIONS)
+    except orjson.JSONEncodeError as exc:
+        # e.g. an integer beyond 64 bits; a TypeError from _default is re-raised as it is.
+        if isinstance(exc.__cause__, TypeError):
+            raise exc.__cause__ from None
+        return json.dumps(to_jsonable(message), allow_nan=False, default=_default, separators=(",", ":")).encode()
 
 
 def infer_schema(title: str, example: Mapping[str, Any]) -> dict[str, Any]:
