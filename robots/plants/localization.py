@@ -258,7 +258,8 @@ class HoughExtractor:
         scaled = self._fbuf[:k]
         np.matmul(points.astype(np.float32), self._cs, out=scaled)                             # (K, A)
         flat = self._ibuf[:k]
-        if float(np.einsum("ij,ij->i", points, points).max()) > p.max_range ** 2:
+        sq = points * points
+        if float((sq[:, 0] + sq[:, 1]).max()) > p.max_range ** 2:
             # Points beyond max_range vote in the first or last rho bin.
             scaled += self._shift
             np.clip(scaled, 0, self.n_rho - 1, out=flat, casting="unsafe")

@@ -14,6 +14,7 @@ from robots.plants import laser as lz
 from robots.plants import localization as loc
 from robots.plants.unicycle import OdometryNoise, Unicycle
 from robots.plants.world import World
+from tools.ekf_accuracy import loop_drive
 
 pytestmark = pytest.mark.filterwarnings(
     "ignore:mypy_extensions.TypedDict is deprecated:DeprecationWarning"
@@ -211,32 +212,6 @@ def test_prediction_covariance_matches_the_odometry_noise():
 
 
 # ---------------------------------------------------------------------- long run
-
-
-def loop_drive(minutes: float, seed: int, believed=None, speed: float = 0.1):
-    """One robot driving laps of room1's U-path corridor on its own estimate.
-
-    returns (errors (K, 3) estimate - truth, NEES of the position (K,)) per 0.3 s tick.
-    """
-    world = World(ARENAS["room1"], 1)
-    u = Unicycle(np.array([1.2, 1.2, math.pi / 2]), world=world, believed_map=believed,
-                 rng=np.random.default_rng(seed))
-    corners = np.array([[1.2, 1.2], [1.2, 3.4], [3.0, 3.4], [3.0, 1.2]])
-    k = 1
-    errors, nees = [], []
-    for _ in range(int(minutes * 60 / 0.3)):
-        x = u.measure()
-        d = corners[k] - x
-        if np.linalg.norm(d) < 0.1:
-            k = (k + 1) % 4
-            d = corners[k] - x
-        u.apply(speed * d / np.linalg.norm(d), 0.3)
-        e = u.est_pose - u.true_pose
-        e[2] = loc.wrap(e[2])
-        P = u.est_cov[:2, :2]
-        errors.append(e)
-        nees.append(e[:2] @ np.linalg.solve(P, e[:2]))
-    return np.array(errors), np.array(nees)
 
 
 def test_ekf_stays_consistent_and_accurate_on_a_long_run():
