@@ -13,6 +13,7 @@ import argparse
 import math
 import timeit
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -86,6 +87,11 @@ def main(argv: list[str] | None = None) -> int:
     u = np.array([0.05, 0.03])
     rows.append(("plant apply(u, 0.3 s): 30 fine steps, 3 scans + EKF",
                  median_us(lambda: plant.apply(u, 0.3), args.repeat, max(1, args.number // 10))))
+    # As configs/experiment1_unicycle.yaml: one scan per period, every other beam.
+    mission = Unicycle(pose, world=world, sensor=replace(lz.URG04LX, period=0.3), beam_stride=2,
+                       rng=np.random.default_rng(1))
+    rows.append(("plant apply(u, 0.3 s): 30 fine steps, 1 scan of 342 beams + EKF",
+                 median_us(lambda: mission.apply(u, 0.3), args.repeat, max(1, args.number // 10))))
 
     width = max(len(name) for name, _ in rows)
     print(f"{'operation':<{width}}  {'median [us]':>11}")

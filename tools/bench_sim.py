@@ -6,8 +6,9 @@ Two tables:
    (``FormationRobot.tick``: reference sample, input estimate, observer, plant,
    record) and the host's step around it (decoding two neighbour envelopes,
    picking fresh ones, ticking, encoding the estimate);
-2. ``fleet sim`` wall time (start-up excluded) for experiment 1 and for the
-   100-robot mission, with the real-time factor.
+2. ``fleet sim`` wall time (start-up excluded), best and median of a few runs, for
+   experiment 1, the 100-robot mission and experiment 1 with unicycles (laser,
+   EKF, avoidance), with the real-time factor.
 
     python tools/bench_sim.py            # both tables, as Markdown
     python tools/bench_sim.py --ticks-only
@@ -104,16 +105,21 @@ def bench_ticks(sizes: Sequence[int], repeat: int) -> list[tuple]:
     return rows
 
 
-def bench_sim(missions: Sequence[tuple[str, dict]]) -> list[tuple]:
+def bench_sim(missions: Sequence[tuple[str, dict]], repeat: int = 1) -> list[tuple]:
+    """Per mission: the best and the median wall time of ``repeat`` runs."""
     rows = []
     app = FormationApp()
     for label, raw in missions:
         m = parse(copy.deepcopy(raw))
-        with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
-            simulate(app, m, Path(d) / "run", progress=False, summarize=False)
-            wall = time.perf_counter() - t0
-        rows.append((label, m.n_robots, m.duration, m.n_ticks, m.record.estimates, wall, m.duration / wall))
+        walls = []
+        for _ in range(repeat):
+            with tempfile.TemporaryDirectory() as d:
+                t0 = time.perf_counter()
+                simulate(app, m, Path(d) / "run", progress=False, summarize=False)
+                walls.append(time.perf_counter() - t0)
+        best, med = min(walls), float(np.median(walls))
+        rows.append((label, m.n_robots, m.duration, m.n_ticks, m.record.estimates, best, med,
+                     m.duration / best, m.duration / med))
     return rows
 
 
@@ -122,6 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--sizes", type=int, nargs="+", default=[5, 50, 200, 1000])
     ap.add_argument("--repeat", type=int, default=30)
     ap.add_argument("--ticks-only", action="store_true")
+    ap.add_argument("--sim-repeat", type=int, default=3, help="runs of each mission (default 3)")
     args = ap.parse_args(argv)
 
     print("Per-robot tick, n = 3, 2 in-neighbours (us, median / p90)\n")
@@ -133,14 +140,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     exp1 = yaml.safe_load((ROOT / "configs/experiment1.yaml").read_text())
     f100 = yaml.safe_load((ROOT / "configs/fleet100.yaml").read_text())
-    print("\nfleet sim wall time (start-up excluded, recording included)\n")
+    uni = yaml.safe_load((ROOT / "configs/experiment1_unicycle.yaml").read_text())
+    unis = yaml.safe_load((ROOT / "configs/experiment1_unicycle_saturated.yaml").read_text())
+    print(f"\nfleet sim wall time (start-up excluded, recording included; best / median of "
+          f"{args.sim_repeat})\n")
     print("| mission | N | mission time | ticks | record.estimates | wall | faster than real time |")
     print("|---|---|---|---|---|---|---|")
-    for label, n, dur, ticks, rec, wall, rt in bench_sim([
+    for label, n, dur, ticks, rec, best, med, rt, rt_med in bench_sim([
         ("experiment1", exp1), ("fleet100", f100),
         ("fleet100 (estimates: all)", {**f100, "record": {"estimates": "all"}}),
-    ]):
-        print(f"| {label} | {n} | {dur:g} s | {ticks} | {rec} | {wall:.2f} s | {rt:.0f}x |")
+        ("experiment1_unicycle", uni),
+        ("experiment1_unicycle_saturated", unis),
+    ], args.sim_repeat):
+        print(f"| {label} | {n} | {dur:g} s | {ticks} | {rec} | {best:.2f} / {med:.2f} s "
+              f"| {rt:.0f}x / {rt_med:.0f}x |")
     return 0
 
 

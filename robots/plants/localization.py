@@ -17,8 +17,9 @@ module is that pipeline:
 - :func:`predict_lines` / :func:`associate` / :func:`correct`: the observation model of
   a map line in the robot frame, data association by Mahalanobis distance in
   (rho, alpha) with a chi-square gate plus a check that the observed segment overlaps
-  the map segment (not just its infinite line), and the stacked EKF update (Joseph
-  form). The lines' covariances are inflated (``EkfParams.inflation``, 10) because
+  the map segment (not just its infinite line), and the EKF update with all matched
+  lines at once (information form); :func:`update` does both with the map predicted
+  once. The lines' covariances are inflated (``EkfParams.inflation``, 10) because
   consecutive scans, 1 cm apart, repeat the same extraction errors: about one second
   of scans counts as one independent measurement (docs/plants.md).
 
