@@ -118,34 +118,15 @@ def fit_line(points: np.ndarray, sigma: np.ndarray) -> tuple[float, float, np.nd
     return _fit(points[:, 0], points[:, 1], 1.0 / (sigma * sigma))
 
 
-def _fit(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float, np.ndarray]:
-    """:func:`fit_line` on coordinates (K,), (K,) [m] with weights w = 1 / sigma^2 (K,)."""
-    wx, wy = w * x, w * y
-    sw = float(w.sum())
-    cx, cy = float(wx.sum()) / sw, float(wy.sum()) / sw
-    # Central second moments from raw sums (one pass, no (K, 2) temporaries).
-    mxx = float(wx @ x) - sw * cx * cx
-    myy = float(wy @ y) - sw * cy * cy
-    mxy = float(wx @ y) - sw * cx * cy
-    alpha = 0.5 * math.atan2(-2.0 * mxy, myy - mxx)
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    rho = ca * cx + sa * cy
-    if rho < 0.0:
-        rho, alpha = -rho, alpha + math.pi
-        ca, sa = -ca, -sa
-    alpha = float(wrap(alpha))
-    # sum w (t - t_c)^2 along u = (-sin, cos), from the moments.
-    stt = sa * sa * mxx - 2.0 * sa * ca * mxy + ca * ca * myy
-    var_a = 1.0 / max(stt, 1e-12)
-    tc = -sa * cx + ca * cy
-    cov = np.array([[1.0 / sw + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
-    return float(rho), alpha, cov
-
-
 def _fit_scalar(sw: float, sx: float, sy: float, sxx: float, syy: float, sxy: float
                 ) -> tuple[float, float, float, float]:
-    """One weighted total least squares line from its points' moments (see
-    :func:`_fit_moments`): rho [m] >= 0, alpha [rad], var(alpha) [rad^2], t_c [m]."""
+    """The weighted total least squares line of points from their moments [sum w,
+    sum w x, sum w y, sum w x^2, sum w y^2, sum w x y] (w = 1 / sigma^2).
+
+    returns rho [m] >= 0, alpha [rad] in [-pi, pi), var(alpha) [rad^2] and t_c [m], the
+    weighted centroid's coordinate along the line; the covariance of (rho, alpha) is
+    [[1 / sum w + t_c^2 var_a, t_c var_a], [t_c var_a, var_a]] (see :func:`fit_line`).
+    """
     cx, cy = sx / sw, sy / sw
     # Central second moments from the raw sums.
     mxx = sxx - sw * cx * cx
@@ -159,34 +140,6 @@ def _fit_scalar(sw: float, sx: float, sy: float, sxx: float, syy: float, sxy: fl
     # sum w (t - t_c)^2 along u = (-sin, cos): the larger principal moment.
     stt = 0.5 * (mxx + myy) + math.hypot(0.5 * (mxx - myy), mxy)
     return rho, alpha, 1.0 / max(stt, 1e-12), -sa * cx + ca * cy
-
-
-def _fit_moments(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Weighted total least squares lines from their points' moments, vectorised.
-
-    m: (6, P) per line [sum w, sum w x, sum w y, sum w x^2, sum w y^2, sum w x y].
-    returns rho (P,) [m] >= 0, alpha (P,) [rad] in [-pi, pi), var(alpha) (P,) [rad^2]
-    and t_c (P,) [m], the weighted centroid's coordinate along the line; the covariance
-    of (rho, alpha) is [[1 / sum w + t_c^2 var_a, t_c var_a], [t_c var_a, var_a]] (see
-    :func:`fit_line`).
-    """
-    sw = m[0]
-    cx, cy = m[1] / sw, m[2] / sw
-    mxx = m[3] - sw * cx * cx
-    myy = m[4] - sw * cy * cy
-    mxy = m[5] - sw * cx * cy
-    alpha = 0.5 * np.arctan2(-2.0 * mxy, myy - mxx)                    # [-pi/2, pi/2]
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    rho = ca * cx + sa * cy
-    flip = rho < 0.0
-    if flip.any():
-        sgn = np.where(flip, -1.0, 1.0)
-        rho *= sgn
-        ca *= sgn
-        sa *= sgn
-        alpha -= flip * np.copysign(math.pi, alpha)
-    stt = 0.5 * (mxx + myy) + np.hypot(0.5 * (mxx - myy), mxy)
-    return rho, alpha, 1.0 / np.maximum(stt, 1e-12), -sa * cx + ca * cy
 
 
 def _fit(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -350,12 +303,12 @@ class HoughExtractor:
             n = d.shape[1]
             if n < p.min_points:
                 return NO_LINES
-        # Order each line's points along it (lines are 100 m apart in the sort key:
-        # |t| <= the range).
+        # Order each line's points along it (one sort: the lines further apart in the key
+        # than any two points of one line).
         lab = d[_LABEL].astype(np.intp)
         ca, sa = np.cos(alphas), np.sin(alphas)
         t = ca[lab] * d[_Y] - sa[lab] * d[_X]
-        order = np.argsort(t + 100.0 * lab)
+        order = np.argsort(t + (2.0 * float(np.abs(t).max()) + 1.0) * lab)
         d, lab, t = d[:, order], lab[order], t[order]
         brk = np.empty(n, dtype=bool)
         brk[0] = True
