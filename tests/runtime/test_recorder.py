@@ -17,11 +17,12 @@ import numpy as np
 import pytest
 import yaml
 from hypothesis import given, settings
+from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from mcap.reader import make_reader
 
 from runtime.errors import FleetError
-from runtime.recorder import Recorder, infer_schema, to_jsonable
+from runtime.recorder import Recorder, encode, infer_schema, to_jsonable
 from runtime.runs import load_run, read_messages, stack_field
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -224,6 +225,28 @@ def test_float_arrays_survive_the_round_trip(values: np.ndarray) -> None:
     assert back.shape == values.shape
     finite = np.isfinite(values)
     np.testing.assert_array_equal(back[finite], values[finite])
+    assert np.isnan(back[~finite]).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(hnp.arrays(np.float64, hnp.array_shapes(min_dims=2, max_dims=2, max_side=6)),
+       st.sampled_from(["plain", "transposed", "reversed", "float32"]), st.booleans())
+def test_the_recorder_encodes_any_float_array_as_its_values(values: np.ndarray, layout: str,
+                                                            big: bool) -> None:
+    # orjson takes C-contiguous float64/float32 arrays itself, others through to_jsonable;
+    # a message it cannot encode at all (an integer beyond 64 bits) goes the slow way.
+    if layout == "float32":
+        with np.errstate(over="ignore"):
+            v = values.astype(np.float32)
+    else:
+        v = {"plain": values, "transposed": values.T, "reversed": values[::-1, ::-1]}[layout]
+    message = {"v": v, "k": 2 ** 70} if big else {"v": v}
+    back = stack_field([json.loads(encode(message))["v"]])[0]
+    assert back.shape == v.shape
+    # float32 values come back as the shortest decimal that reads as the same float32.
+    back = back.astype(v.dtype)
+    finite = np.isfinite(v)
+    np.testing.assert_array_equal(back[finite], v[finite])
     assert np.isnan(back[~finite]).all()
 
 
