@@ -75,10 +75,7 @@ class FormationRobot:
     def _sync_world(self) -> None:
         if self.world is None or self._truth is None:
             return
-        pos, head = self._truth.positions, self._truth.headings
-        for j in range(self.mission.n_robots):
-            if j != self.robot_id and np.isfinite(pos[j]).all():
-                self.world.update_from(j, [pos[j][0], pos[j][1], head[j] if np.isfinite(head[j]) else 0.0])
+        self.world.update_all(self._truth.positions, self._truth.headings, self.robot_id)
 
     def tick(self, t: float, neighbours: Mapping[int, np.ndarray]) -> TickOutput:
         m = self.mission

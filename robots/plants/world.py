@@ -48,6 +48,16 @@ class World:
             p = np.array([p[0], p[1], 0.0])
         self.set_pose(i, p)
 
+    def update_all(self, positions: np.ndarray, headings: np.ndarray, skip: int) -> None:
+        """Record every robot's published true pose at once but robot ``skip``'s (the
+        caller's own): positions (N, 2 or more; x, y first) [m] and headings (N,) [rad] (NaN: no heading,
+        taken as 0); robots whose position is not finite keep what was known of them."""
+        known = np.isfinite(positions).all(axis=1)
+        known[skip] = False
+        self._poses[known, :2] = positions[known, :2]
+        h = headings[known]
+        self._poses[known, 2] = np.where(np.isfinite(h), h, 0.0)
+
     def forget(self, i: int) -> None:
         """Make robot i unknown again (e.g. its process stopped publishing)."""
         self._poses[i] = np.nan

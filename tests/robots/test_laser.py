@@ -199,6 +199,19 @@ def test_world_shows_each_robot_the_others_only():
         w.set_pose(1, np.array([1.0, 2.0]))
 
 
+def test_world_takes_the_published_poses_of_all_the_others_at_once():
+    w = World(SQUARE, 4, radius=0.065)
+    w.set_pose(0, np.array([1.0, 1.0, 0.5]))
+    w.set_pose(3, np.array([2.0, 3.0, 0.1]))
+    positions = np.array([[9.0, 9.0], [3.0, 2.0], [1.5, 0.5], [np.nan, np.nan]])
+    headings = np.array([0.0, 1.2, np.nan, 0.3])
+    w.update_all(positions, headings, skip=0)
+    np.testing.assert_allclose(w.pose(0), [1.0, 1.0, 0.5])   # its own: untouched
+    np.testing.assert_allclose(w.pose(1), [3.0, 2.0, 1.2])
+    np.testing.assert_allclose(w.pose(2), [1.5, 0.5, 0.0])   # no heading published
+    np.testing.assert_allclose(w.pose(3), [2.0, 3.0, 0.1])   # nothing new: what was known
+
+
 def test_the_laser_sees_other_robots_through_the_world():
     w = World(SQUARE, 2)
     w.set_pose(0, np.array([1.0, 2.0, 0.0]))
