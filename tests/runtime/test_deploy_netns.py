@@ -418,6 +418,17 @@ def test_remote_robots_fetch_the_mission_through_a_router_and_converge_like_sim(
           f"all alive {summary['timing']['all_alive_s']:.2f} s after the launcher started")
 
 
+def stretches(ks: list[int]) -> str:
+    """Sorted ticks as runs of consecutive ones: '20..70, 82..95'."""
+    runs: list[list[int]] = []
+    for k in sorted(ks):
+        if runs and k == runs[-1][1] + 1:
+            runs[-1][1] = k
+        else:
+            runs.append([k, k])
+    return ", ".join(f"{a}..{b}" if a != b else f"{a}" for a, b in runs)
+
+
 # -- 2. a host's link cut and restored ------------------------------------------------------
 
 @pytest.mark.usefixtures("can_run")
@@ -474,7 +485,8 @@ def test_a_cut_link_is_survived_and_the_cut_robot_stops_safely_then_rejoins(tmp_
     def block(ks: list[int]) -> tuple[int, int]:
         assert ks, "never"
         lo, hi = min(ks), max(ks)
-        assert ks == list(range(lo, hi + 1)), ks  # one unbroken stretch
+        # One unbroken stretch; if not, say which stretches (and when the cut and plug were).
+        assert ks == list(range(lo, hi + 1)), (stretches(ks), k_cut, k_up, k_back)
         return lo, hi
 
     for i in (0, 1):  # robot 2's out-neighbours
