@@ -655,6 +655,9 @@ class Reference:
     centroid: CentroidReference
     formation: FormationReference
     _cache: tuple[_Cached, ...] = field(init=False, repr=False, compare=False)
+    # The last sample, (t, RefSample): every robot of a simulated fleet samples the same
+    # reference at the same tick time, and the sample is read-only.
+    _last: list[Any] = field(init=False, repr=False, compare=False, default_factory=lambda: [None, None])
 
     def __post_init__(self) -> None:
         path, form = self.centroid.path, self.formation
@@ -726,6 +729,14 @@ class Reference:
 
     def sample(self, t: float) -> RefSample:
         """sigma_1d, d sigma_1d/dt (n,) and sigma_2d, d sigma_2d/dt (N-1, n) at time t [s]."""
+        last_t, last = self._last
+        if t == last_t:
+            return last  # type: ignore[no-any-return]
+        out = self._sample(t)
+        self._last[:] = [t, out]
+        return out
+
+    def _sample(self, t: float) -> RefSample:
         path = self.centroid.path
         s, v = self.centroid.profile.at(t)
         if path.pieces:
