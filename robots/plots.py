@@ -125,6 +125,19 @@ def _figure(width: float, height: float, rows: int = 1) -> tuple[Figure, list[An
     return fig, list(axes)
 
 
+def _data_shape(ax: Any) -> tuple[float, float]:
+    """(width, height) of what an axes holds, in data units (at least 1 mm each)."""
+    (x0, y0), (x1, y1) = ax.dataLim.get_points()
+    return max(float(x1 - x0), 1e-3), max(float(y1 - y0), 1e-3)
+
+
+def _map_size(w: float, h: float, legend: float = 2.8) -> tuple[float, float]:
+    """Figure size [in] for a map of w x h data units drawn to scale with a legend on its
+    right: wider for long arenas (a corridor), and no taller than the map needs."""
+    width = 13.0 if w > 3.0 * h else 9.0
+    return width, min(8.0, max(3.6, (width - legend) * h / w + 1.4))
+
+
 def _legend(ax: Any, handles: Sequence[Any] | None = None, **kwargs: Any) -> None:
     """A legend outside the axes, on the right, so it never hides data."""
     if handles is None:
@@ -232,6 +245,7 @@ def _paths(data: _Data) -> Figure | None:
     projection = " (x\u2013y projection)" if n > 2 else ""
     ax.set_title(f"{data.name}: robot paths{projection}")
     _legend(ax, handles)
+    fig.set_size_inches(*_map_size(*_data_shape(ax)))
     return fig
 
 
@@ -379,9 +393,20 @@ def _localization(data: _Data) -> Figure | None:
 
     plant = data.run.mission.get("plant") if isinstance(data.run.mission.get("plant"), dict) else {}
     arena = ARENAS.get(str(plant.get("arena", "")))
-    fig = Figure(figsize=(14.0, 6.0), dpi=_DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    ax, ax_err = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.3, 1.0]})
+    aspect = 1.0
+    if arena is not None:
+        x0, y0, x1, y1 = arena.bounds()
+        aspect = (x1 - x0) / max(y1 - y0, 1e-3)
+    if aspect > 2.5:
+        # A long arena (a corridor): the map across the top, the errors below it.
+        map_w, map_h = _map_size(aspect, 1.0)
+        fig = Figure(figsize=(map_w, map_h + 3.6), dpi=_DPI, layout="constrained")
+        FigureCanvasAgg(fig)
+        ax, ax_err = fig.subplots(2, 1, gridspec_kw={"height_ratios": [map_h, 3.6]})
+    else:
+        fig = Figure(figsize=(14.0, 6.0), dpi=_DPI, layout="constrained")
+        FigureCanvasAgg(fig)
+        ax, ax_err = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.3, 1.0]})
     if arena is not None:
         for x0, y0, x1, y1 in arena.segments():
             ax.plot([x0, x1], [y0, y1], color="0.25", lw=2.0, solid_capstyle="round")
@@ -406,7 +431,9 @@ def _localization(data: _Data) -> Figure | None:
                 step = max(1, round(URG04LX.n_beams / scans.shape[1]))
                 ang = URG04LX.angles[::step][: scans.shape[1]]
                 r = scans[k]
-                x, y, th = true[k]
+                # The pose the scan was taken from (older runs: the pose of the record).
+                at = data.field(st, "plant.scan_pose", 3)
+                x, y, th = at[k] if at is not None and np.isfinite(at[k]).all() else true[k]
                 ok = np.isfinite(r)
                 ax.scatter(x + r[ok] * np.cos(th + ang[ok]), y + r[ok] * np.sin(th + ang[ok]), s=4,
                            color=c, alpha=0.6, label=f"laser scan of robot {i} at t = {t[k]:.0f} s")

@@ -164,6 +164,7 @@ class Unicycle:
         self._next_scan = 0.0
         self._rep = av.INACTIVE        # avoidance term, direction in the world frame
         self._scan: np.ndarray | None = None
+        self._scan_pose = self._true
         self._lines = loc.NO_LINES
         self._n_matched = 0
         self._vw = (0.0, 0.0)
@@ -311,6 +312,7 @@ class Unicycle:
         ranges = lz.scan(np.array(self._true), self.world.segments(),
                          self.world.circles(self.robot_id), self._rng, self.sensor)
         self._scan = ranges
+        self._scan_pose = self._true
         # As AMCL's update_min_d: a robot that has not moved learns nothing new from the same
         # view (consecutive scans repeat their extraction errors), so the correction waits.
         if self.localize and (not self._corrected or self._travel >= self.min_travel):
@@ -375,7 +377,8 @@ class Unicycle:
         v [m/s], omega [rad/s]: the last low-level command; avoidance_active, with the
         escape direction (world frame), weight and clearance [m]; lines_seen and
         lines_matched by the last scan; scan: every ``scan_every``-th range (None for no
-        return), only if scan_every > 0.
+        return) and scan_pose, the true pose [x, y, theta] it was taken from, only if
+        scan_every > 0.
         """
         rep = self._rep
         out: dict[str, Any] = {
@@ -395,4 +398,5 @@ class Unicycle:
             out["scan"] = [None if not math.isfinite(r) else round(float(r), 4)
                            for r in self._scan[::scan_every]]
             out["scan_every"] = int(scan_every)
+            out["scan_pose"] = [float(v) for v in self._scan_pose]
         return out

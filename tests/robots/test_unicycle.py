@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robots.arenas import ARENAS
+from robots.plants import laser as lz
 from robots.plants import spec as ps
 from robots.plants.integrator import SingleIntegrator
 from robots.plants.unicycle import KheperaIII, OdometryNoise, Unicycle, point_ahead, saturate
@@ -180,6 +182,20 @@ def test_telemetry_is_json_with_a_decimated_scan():
     assert tel["lines_matched"] >= 2
     assert all(c > 0 for c in tel["est_cov_diag"])
     assert "scan" not in u.telemetry()
+
+
+def test_the_recorded_scan_carries_the_pose_it_was_taken_from():
+    # One scan per 0.3 s period, taken at the start of each step: 0.3 s of motion before
+    # the record, so the pose of the scan is not the pose of the record.
+    sensor = replace(lz.URG04LX, period=0.3)
+    u = Unicycle(np.array([1.4, 1.4, 0.0]), world=World(ARENAS["room1"], 1), sensor=sensor,
+                 rng=np.random.default_rng(4))
+    u.apply(np.array([0.1, 0.05]), 0.3)
+    before = u.true_pose
+    u.apply(np.array([0.1, 0.05]), 0.3)
+    tel = u.telemetry(scan_every=2)
+    np.testing.assert_allclose(tel["scan_pose"], before)
+    assert np.linalg.norm(np.subtract(tel["true_pose"], before)[:2]) > 0.01
 
 
 def test_bad_commands_are_rejected():
