@@ -204,7 +204,11 @@ def test_nft_loss_on_one_robot_shows_on_its_incoming_links_only(mission: Path, t
     assert not any(pid_alive(p) for p in run.pids)
     assert run.exit_code == 0, run.launcher_output
     links = run.summary["links"]
-    assert all(v["expected"] >= 95 for v in links.values()), links
+    # Expected counts come from the senders' sequence numbers (first to last accepted): a link
+    # that died would show few. On the lossy links the first and last messages can be lost as
+    # well: at 30 % loss, 15 or more at the two ends together has a probability of 2e-7.
+    for k, v in links.items():
+        assert v["expected"] >= (v["sent_by_sender"] - 15 if k.endswith("->1") else 95), links
     into_1 = {k: v["delivery_ratio"] for k, v in links.items() if k.endswith("->1")}
     others = {k: v["delivery_ratio"] for k, v in links.items() if not k.endswith("->1")}
     assert set(into_1) == {"0->1", "2->1"}
@@ -237,8 +241,12 @@ def test_nft_loss_on_one_robots_outgoing_path_keeps_its_link_alive(mission: Path
     assert listed(tag) == []
     assert run.exit_code == 0, run.launcher_output
     links = run.summary["links"]
-    # Expected counts come from the senders' sequence numbers: a link that died would show few.
-    assert all(v["expected"] >= 60 for v in links.values()), links
+    # Expected counts come from the senders' sequence numbers (first to last accepted): a link
+    # that died would show few. On the lossy links the first and last messages can be lost as
+    # well: at 50 % loss, 20 or more at the two ends together has a probability of 1e-5 (8 or
+    # more, 2 %: a fixed bound of 60 of 67 failed now and then).
+    for k, v in links.items():
+        assert v["expected"] >= (v["sent_by_sender"] - 20 if k.startswith("2->") else 60), links
     from_2 = {k: v["delivery_ratio"] for k, v in links.items() if k.startswith("2->")}
     others = {k: v["delivery_ratio"] for k, v in links.items() if not k.startswith("2->")}
     assert set(from_2) == {"2->0", "2->1"}
