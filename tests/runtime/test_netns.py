@@ -10,6 +10,7 @@ by PID, which the tests check.
 from __future__ import annotations
 
 import ipaddress
+import math
 import os
 import re
 import socket
@@ -218,7 +219,8 @@ def test_nft_loss_on_one_robot_shows_on_its_incoming_links_only(mission: Path, t
     c = run.during_loss(1)
     assert c.dropped_in > 0
     assert run.counters[1].dropped_in == c.dropped_in  # nothing was dropped before the loss was set
-    assert 0.15 < (c.fraction_in() or 0.0) < 0.45, c  # 0.3 +- 0.03 over ~200 packets
+    # nft's numgen drops each packet with probability 0.3: within 4 binomial sigmas.
+    assert abs((c.fraction_in() or 0.0) - 0.3) < 4.0 * math.sqrt(0.3 * 0.7 / c.seen_in), c
     assert c.dropped_out == 0
     assert run.counters[0].dropped == run.counters[2].dropped == 0
     # The estimate still converges, more slowly: the observer bridges the gaps.
@@ -255,7 +257,7 @@ def test_nft_loss_on_one_robots_outgoing_path_keeps_its_link_alive(mission: Path
     c = run.during_loss(2)
     assert c.dropped_in == 0
     assert c.seen_out >= 60
-    assert 0.35 < (c.fraction_out() or 0.0) < 0.65, c  # 0.5 +- 0.05 over ~80 packets
+    assert abs((c.fraction_out() or 0.0) - 0.5) < 4.0 * math.sqrt(0.25 / c.seen_out), c  # 4 sigmas
     assert run.counters[0].dropped == run.counters[1].dropped == 0
 
 
