@@ -88,7 +88,8 @@ def test_loss_rules_drop_the_requested_fraction_where_packets_arrive(robot: int,
             assert m is None
         else:
             assert m is not None
-            assert abs(int(m.group(1)) / 1000 - p) <= 0.0005
+            # The nearest step of 0.1 %: at most half a step away (and a float's rounding).
+            assert abs(int(m.group(1)) / 1000 - p) <= 0.0005 + 1e-12
 
 
 def test_hub_table_sends_each_robots_packets_to_its_own_chain() -> None:
