@@ -360,7 +360,8 @@ class Launcher:
                         self._fault_event(t_now, "resume", item[1], f"robot {item[1]} resumed (SIGCONT)")
                 failed |= self._reap(started=True)
                 alive_now = set(watcher.alive())
-                for i in sorted(seen_alive - alive_now):
+                # After the last tick the robots leave as they should: only earlier is it news.
+                for i in sorted(seen_alive - alive_now) if t_now < m.duration else ():
                     self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is gone (its liveliness token was dropped)")
                 for i in sorted(alive_now - seen_alive):
                     self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is back")

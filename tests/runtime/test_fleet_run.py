@@ -71,6 +71,8 @@ def test_run_converges_like_sim(tmp_path: Path) -> None:
     out = tmp_path / "run"
     with fleet_process(["run", str(path), "--speed", "20", "--out", str(out), "--no-progress", "--plot"]) as p:
         assert p.wait(timeout=120) == 0, "".join(p.err)
+    # Robots leaving after their last tick are not reported as lost.
+    assert not [line for line in p.err if "is gone" in line], "".join(p.err)
     assert len(list((out / "figures").glob("*.png"))) == 5
     summary = json.loads((out / "summary.json").read_text())
     assert summary["fleet"]["robots_recorded"] == 5
