@@ -12,8 +12,8 @@ module is that pipeline:
   covariance from the range noise; points that fit two candidate lines (near corners)
   are dropped from both before the final fit;
 - :func:`propagate`: the prediction's covariance from wheel odometry increments
-  (differential-drive arc model), with process noise from the odometry noise model;
-  :func:`odometry_step` is the matching mean update;
+  (differential-drive arc model), with process noise from the odometry noise model (the
+  mean follows the encoders in :meth:`robots.plants.unicycle.Unicycle.apply`);
 - :func:`predict_lines` / :func:`associate` / :func:`correct`: the observation model of
   a map line in the robot frame, data association by Mahalanobis distance in
   (rho, alpha) with a chi-square gate plus a check that the observed segment overlaps
@@ -115,7 +115,13 @@ def fit_line(points: np.ndarray, sigma: np.ndarray) -> tuple[float, float, np.nd
     along the line and t_c the weighted centroid's: var(alpha) = 1 / sum w (t - t_c)^2,
     var(rho) = 1 / sum w + t_c^2 var(alpha), cov(rho, alpha) = t_c var(alpha).
     """
-    return _fit(points[:, 0], points[:, 1], 1.0 / (sigma * sigma))
+    x, y = points[:, 0], points[:, 1]
+    w = 1.0 / (sigma * sigma)
+    wx, wy = w * x, w * y
+    sw = float(w.sum())
+    rho, alpha, var_a, tc = _fit_scalar(sw, float(wx.sum()), float(wy.sum()), float(wx @ x),
+                                        float(wy @ y), float(wx @ y))
+    return rho, alpha, np.array([[1.0 / sw + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
 
 
 def _fit_scalar(sw: float, sx: float, sy: float, sxx: float, syy: float, sxy: float
@@ -140,16 +146,6 @@ def _fit_scalar(sw: float, sx: float, sy: float, sxx: float, syy: float, sxy: fl
     # sum w (t - t_c)^2 along u = (-sin, cos): the larger principal moment.
     stt = 0.5 * (mxx + myy) + math.hypot(0.5 * (mxx - myy), mxy)
     return rho, alpha, 1.0 / max(stt, 1e-12), -sa * cx + ca * cy
-
-
-def _fit(x: np.ndarray, y: np.ndarray, w: np.ndarray) -> tuple[float, float, np.ndarray]:
-    """:func:`fit_line` on coordinates (K,), (K,) [m] with weights w = 1 / sigma^2 (K,)."""
-    wx, wy = w * x, w * y
-    sw = float(w.sum())
-    rho, alpha, var_a, tc = _fit_scalar(sw, float(wx.sum()), float(wy.sum()), float(wx @ x),
-                                        float(wy @ y), float(wx @ y))
-    cov = np.array([[1.0 / sw + tc * tc * var_a, tc * var_a], [tc * var_a, var_a]])
-    return rho, alpha, cov
 
 
 # Rows of the per-point data of :class:`HoughExtractor`.
@@ -383,12 +379,6 @@ class HoughExtractor:
         out = np.array(rows)
         return Lines(out[:, 0].copy(), out[:, 1].copy(), out[:, 2:6].reshape(-1, 2, 2),
                      out[:, 6:10].reshape(-1, 2, 2), out[:, 10].astype(int))
-
-
-def extract_lines(points: np.ndarray, beams: np.ndarray, sigma: np.ndarray,
-                  params: HoughParams = HoughParams()) -> Lines:
-    """One-off :class:`HoughExtractor` call (a plant keeps its own extractor)."""
-    return HoughExtractor(params, max_points=max(1, points.shape[0]))(points, beams, sigma)
 
 
 # --------------------------------------------------------------------------- map
@@ -627,16 +617,6 @@ def update(pose: np.ndarray, cov: np.ndarray, obs: Lines, lines: MapLines,
 
 
 # --------------------------------------------------------------------- odometry
-
-
-def odometry_step(pose: tuple[float, float, float], ds_r: float, ds_l: float,
-                  wheel_base: float) -> tuple[float, float, float]:
-    """Pose after the wheels travel ds_r, ds_l [m] (differential drive, midpoint heading)."""
-    x, y, th = pose
-    ds = 0.5 * (ds_r + ds_l)
-    dth = (ds_r - ds_l) / wheel_base
-    mid = th + 0.5 * dth
-    return x + ds * math.cos(mid), y + ds * math.sin(mid), th + dth
 
 
 def propagate(cov: np.ndarray, theta0: float, dx: float, dy: float, ds_r: float, ds_l: float,
