@@ -87,12 +87,19 @@ def robot_pids(run_dir: Path, timeout: float = 30.0) -> dict[int, int]:
     return {int(k): v for k, v in json.loads(path.read_text())["robots"].items()}
 
 
-def wait_until(cond: Callable[[], bool], timeout: float, what: str, poll: float = 0.02) -> None:
+def holds_within(cond: Callable[[], bool], timeout: float, poll: float = 0.002) -> bool:
+    """Poll ``cond`` every ``poll`` [s] until it holds; False after ``timeout`` [s]."""
     deadline = time.monotonic() + timeout
     while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        if time.monotonic() >= deadline:
+            return False
         time.sleep(poll)
+    return True
+
+
+def wait_until(cond: Callable[[], bool], timeout: float, what: str, poll: float = 0.02) -> None:
+    if not holds_within(cond, timeout, poll):
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def kill_pids(pids: Iterator[int] | list[int]) -> None:

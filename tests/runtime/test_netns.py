@@ -16,6 +16,7 @@ import re
 import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -194,6 +195,15 @@ def test_fleet_converges_with_every_robot_in_its_own_namespace(mission: Path, tm
         assert c.dropped == 0
 
 
+def assert_links_alive(links: dict[str, dict], lossy: Callable[[str], bool], lost_at_ends: int,
+                       floor: int) -> None:
+    """No link died. Expected counts come from the senders' sequence numbers (first to last
+    accepted), so a link that died shows few; on a lossy link its first and last messages
+    can be lost as well, up to ``lost_at_ends`` together; the others expect ``floor``."""
+    for k, v in links.items():
+        assert v["expected"] >= (v["sent_by_sender"] - lost_at_ends if lossy(k) else floor), links
+
+
 @pytest.mark.usefixtures("can_run")
 @pytest.mark.netns
 @pytest.mark.processes
@@ -206,11 +216,8 @@ def test_nft_loss_on_one_robot_shows_on_its_incoming_links_only(mission: Path, t
     assert not any(pid_alive(p) for p in run.pids)
     assert run.exit_code == 0, run.launcher_output
     links = run.summary["links"]
-    # Expected counts come from the senders' sequence numbers (first to last accepted): a link
-    # that died would show few. On the lossy links the first and last messages can be lost as
-    # well: at 30 % loss, 15 or more at the two ends together has a probability of 2e-7.
-    for k, v in links.items():
-        assert v["expected"] >= (v["sent_by_sender"] - 15 if k.endswith("->1") else 95), links
+    # At 30 % loss, 15 or more lost at a link's two ends together: probability 2e-7.
+    assert_links_alive(links, lambda k: k.endswith("->1"), lost_at_ends=15, floor=95)
     into_1 = {k: v["delivery_ratio"] for k, v in links.items() if k.endswith("->1")}
     others = {k: v["delivery_ratio"] for k, v in links.items() if not k.endswith("->1")}
     assert set(into_1) == {"0->1", "2->1"}
@@ -244,12 +251,9 @@ def test_nft_loss_on_one_robots_outgoing_path_keeps_its_link_alive(mission: Path
     assert listed(tag) == []
     assert run.exit_code == 0, run.launcher_output
     links = run.summary["links"]
-    # Expected counts come from the senders' sequence numbers (first to last accepted): a link
-    # that died would show few. On the lossy links the first and last messages can be lost as
-    # well: at 50 % loss, 20 or more at the two ends together has a probability of 1e-5 (8 or
-    # more, 2 %: a fixed bound of 60 of 67 failed now and then).
-    for k, v in links.items():
-        assert v["expected"] >= (v["sent_by_sender"] - 20 if k.startswith("2->") else 60), links
+    # At 50 % loss, 20 or more lost at a link's two ends together: probability 1e-5 (8 or more,
+    # 2 %: a fixed bound of 60 of 67 failed now and then).
+    assert_links_alive(links, lambda k: k.startswith("2->"), lost_at_ends=20, floor=60)
     from_2 = {k: v["delivery_ratio"] for k, v in links.items() if k.startswith("2->")}
     others = {k: v["delivery_ratio"] for k, v in links.items() if not k.startswith("2->")}
     assert set(from_2) == {"2->0", "2->1"}

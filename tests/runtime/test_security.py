@@ -39,6 +39,7 @@ from runtime.transport.zenoh import (
     open_session,
     ping_hub,
 )
+from tests.runtime.fleetproc import holds_within
 
 ROOT = Path(__file__).resolve().parents[2]
 HOSTS = ROOT / "configs" / "hosts"
@@ -64,15 +65,6 @@ make_certs = _load_make_certs()
 
 
 # ---------------------------------------------------------------- helpers and fixtures
-
-
-def wait_until(cond: Callable[[], bool], timeout: float, interval: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(interval)
-    return True
 
 
 def cfg_value(config: zenoh.Config, key: str) -> Any:
@@ -215,7 +207,7 @@ def exchange(robot1: ZenohTransport, robot2: ZenohTransport, *, rounds: int = 5,
         got_other.extend(other.drain())
         return len(got_own) >= rounds
 
-    wait_until(drained, 3.0)
+    holds_within(drained, 3.0)
     time.sleep(0.05)
     drained()
     return got_own, got_other
@@ -560,7 +552,7 @@ def test_acl_mtls_control_messages_come_only_from_the_launcher(acl_mtls_hub: Hub
         acl_mtls_hub.session.put(f"fleet/{FLEET}/ctl/start", b"hub %d" % k)
         time.sleep(0.01)
     got: list[bytes] = []
-    assert wait_until(lambda: len(got.__iadd__(start.drain())) >= 6, 3.0)
+    assert holds_within(lambda: len(got.__iadd__(start.drain())) >= 6, 3.0)
     time.sleep(0.05)
     got += start.drain()
     assert sorted(got) == sorted([b"go %d" % k for k in range(3)] + [b"hub %d" % k for k in range(3)])
@@ -590,9 +582,9 @@ def clock_answers(hub: Hub, certs, clients) -> list[str]:
         return sorted(r.ok.payload.to_string() for r in got if r.ok is not None)
 
     try:
-        assert wait_until(lambda: replies("mission") == ["hub"], 3.0)
-        assert wait_until(lambda: "launcher" in replies("clock"), 3.0)
-        wait_until(lambda: len(replies("clock")) > 1, 0.5)
+        assert holds_within(lambda: replies("mission") == ["hub"], 3.0)
+        assert holds_within(lambda: "launcher" in replies("clock"), 3.0)
+        holds_within(lambda: len(replies("clock")) > 1, 0.5)
         return replies("clock")
     finally:
         for q in qs:

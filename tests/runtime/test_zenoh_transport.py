@@ -31,20 +31,11 @@ from runtime.transport.zenoh import (
     open_session,
     ping_hub,
 )
+from tests.runtime.fleetproc import holds_within
 
 pytestmark = pytest.mark.processes
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def wait_until(cond: Callable[[], bool], timeout: float, interval: float = 0.002) -> bool:
-    """Poll ``cond`` every ``interval`` until it holds; False after ``timeout`` [s]."""
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() >= deadline:
-            return False
-        time.sleep(interval)
-    return True
 
 
 def drained_into(acc: list[bytes], sub) -> list[bytes]:
@@ -214,7 +205,7 @@ def test_messages_between_two_clients_arrive_in_order_without_loss(clients):
         a.publish(key, p)
         time.sleep(0.0005)  # a modest rate: about 1 kHz
         got += sub.drain()
-    assert wait_until(lambda: len(drained_into(got, sub)) >= 200, 5.0)
+    assert holds_within(lambda: len(drained_into(got, sub)) >= 200, 5.0)
     assert got == sent
     assert a.published == 200
 
@@ -248,7 +239,7 @@ def test_a_slow_reader_keeps_the_newest_depth_messages(clients):
     # Both subscriptions are fed by the same dispatch: once the probe holds the last
     # message, so does the ring under test.
     seen: list[bytes] = []
-    assert wait_until(lambda: bytes([49]) in drained_into(seen, probe), 5.0)
+    assert holds_within(lambda: bytes([49]) in drained_into(seen, probe), 5.0)
     assert sub.drain() == [bytes([i]) for i in range(42, 50)]
     assert sub.drain() == []
 
@@ -269,7 +260,7 @@ def test_two_fleets_do_not_mix(clients):
         got_b.extend(sub_b.drain())
         return len(got_a) >= 20 and len(got_b) >= 20
 
-    assert wait_until(both, 5.0)
+    assert holds_within(both, 5.0)
     assert got_a == [b"a%d" % i for i in range(20)]
     assert got_b == [b"b%d" % i for i in range(20)]
 
@@ -373,7 +364,7 @@ def test_messages_from_another_process_arrive_and_its_death_is_noticed(hub, clie
                 inbox.offer(p, expected_src=1)
             return inbox.accepted >= 20
 
-        assert wait_until(enough, 10.0)
+        assert holds_within(enough, 10.0)
         assert inbox.rejected.total() == 0
         last = inbox.latest[1]
         assert last.inc == 42
@@ -400,7 +391,7 @@ def test_envelope_survives_the_wire(clients):
     x = np.random.default_rng(0).normal(size=(100, 3))
     a.publish(key, envelope.encode("w", 0, 7, 3, 1.5, x))
     got: list[bytes] = []
-    assert wait_until(lambda: len(drained_into(got, sub)) > 0, 5.0)
+    assert holds_within(lambda: len(drained_into(got, sub)) > 0, 5.0)
     env = envelope.decode(got[0], fleet="w", n_senders=1, shape=(100, 3))
     np.testing.assert_array_equal(env.data, x)
     assert (env.seq, env.inc, env.t) == (3, 7, 1.5)
