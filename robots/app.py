@@ -113,7 +113,9 @@ class FormationApp:
             "t": t,
             "centroid_error": float(np.linalg.norm(e1)),
             "formation_error": float(np.linalg.norm(e2)),
-            "estimation_error": float(np.sqrt(np.nansum(est_err ** 2))),
+            # Over the robots whose estimate is known; unknown (NaN) when no robot's is.
+            "estimation_error": float(np.sqrt(np.nansum(est_err ** 2))) if np.isfinite(est_err).any()
+            else float("nan"),
             "max_input": float(np.nanmax(unorm)) if ticked else 0.0,
             "centroid_error_vec": e1,
             "formation_error_vec": e2.ravel(),

@@ -28,14 +28,24 @@ def time_to_stay_below(t: np.ndarray, y: np.ndarray, level: float) -> float | No
     return float(t[last + 1]) if last + 1 < t.size else None
 
 
+def _nan(fn: Any, y: np.ndarray) -> float:
+    """``fn`` (np.nanmax, np.nanmean) of y; NaN, without a warning, when no value is known."""
+    return float(fn(y)) if np.isfinite(y).any() else float("nan")
+
+
+def fmt(value: float) -> str:
+    """A headline number: 'unknown' for NaN, never a made-up 0."""
+    return "unknown" if value is None or not np.isfinite(value) else f"{value:.3g}"
+
+
 def error_stats(t: np.ndarray, y: np.ndarray, duration: float) -> dict[str, Any]:
     window = t >= t[-1] - settle_window(duration)
     return {
         "initial": float(y[0]),
-        "peak": float(np.nanmax(y)),
+        "peak": _nan(np.nanmax, y),
         "final": float(y[-1]),
-        "settled_mean": float(np.nanmean(y[window])),
-        "settled_max": float(np.nanmax(y[window])),
+        "settled_mean": _nan(np.nanmean, y[window]),
+        "settled_max": _nan(np.nanmax, y[window]),
         "time_below_1cm": time_to_stay_below(t, y, CONVERGED_BELOW),
     }
 
@@ -70,9 +80,9 @@ def summarize(mission: Mission, run_dir: Path) -> dict[str, Any]:
     t = m["t"]
     out: dict[str, Any] = {"errors": {k: error_stats(t, m[k], mission.duration) for k in ERRORS}}
     norms = m["input_norms"]
-    per_robot = np.nanmax(norms, axis=0)
+    per_robot = np.array([_nan(np.nanmax, norms[:, i]) for i in range(norms.shape[1])])
     out["inputs"] = {
-        "peak": float(np.nanmax(per_robot)),
+        "peak": _nan(np.nanmax, per_robot),
         "peak_per_robot": [float(v) for v in per_robot],
         "law": mission.law.kind,
         "bound": mission.max_speed,
@@ -83,10 +93,10 @@ def summarize(mission: Mission, run_dir: Path) -> dict[str, Any]:
         out["recovery"] = recovery(run_dir, t, m["estimation_error"])
     settled = {k: out["errors"][k]["settled_max"] for k in ERRORS}
     out["headline"] = [
-        "settled (max over last 10%): centroid {:.3g} m, formation {:.3g} m, estimation {:.3g} m".format(
-            settled["centroid_error"], settled["formation_error"], settled["estimation_error"]),
-        "final: centroid {:.3g} m, formation {:.3g} m, estimation {:.3g} m; peak input {:.3g} m/s".format(
-            out["errors"]["centroid_error"]["final"], out["errors"]["formation_error"]["final"],
-            out["errors"]["estimation_error"]["final"], out["inputs"]["peak"]),
+        "settled (max over last 10%): centroid {} m, formation {} m, estimation {} m".format(
+            fmt(settled["centroid_error"]), fmt(settled["formation_error"]), fmt(settled["estimation_error"])),
+        "final: centroid {} m, formation {} m, estimation {} m; peak input {} m/s".format(
+            fmt(out["errors"]["centroid_error"]["final"]), fmt(out["errors"]["formation_error"]["final"]),
+            fmt(out["errors"]["estimation_error"]["final"]), fmt(out["inputs"]["peak"])),
     ]
     return out

@@ -42,6 +42,14 @@ AGENT_TICK = "/agent/tick"
 START_REPEAT_S = 0.5
 STATUS_PERIOD_S = 0.25  # progress for the launcher: a few times a second is plenty
 
+EXIT_OK, EXIT_FAILED, EXIT_DATA, EXIT_LAUNCHER_GONE = 0, 1, 3, 4
+"""An agent's exit codes: done; failed; its recording failed (the robot went on, data were lost);
+it stopped because its launcher was gone (docs/reliability.md)."""
+
+LAUNCHER_TIMEOUT_S = 3.0
+"""A robot that is not the launcher's own child stops this long after the launcher's liveliness
+token is gone (the hub notices a dead session within its lease, 2 s)."""
+
 
 @dataclass(frozen=True)
 class AgentConfig:
@@ -65,6 +73,12 @@ class AgentConfig:
     """Correct the tick deadlines by the clock offset measured against the launcher."""
     security: Any = None
     """A runtime.security.SecuritySpec for this robot's session (TLS, mutual TLS, user/password)."""
+    supervised: bool = False
+    """Started by a launcher on this host: standard input is its pipe, and the robot stops as soon
+    as that pipe closes (the launcher exited, however it exited)."""
+    launcher_timeout: float | None = LAUNCHER_TIMEOUT_S
+    """Not supervised: stop once the launcher's liveliness token has been gone this long [s]
+    (None: never). A robot that never saw the launcher does not start anyway."""
 
 
 @dataclass(frozen=True)
@@ -179,6 +193,9 @@ class Agent:
         self._token: Any = None
         self._recorder: Recorder | None = None
         self._tasks: asyncio.TaskGroup | None = None
+        self.stop_reason: str | None = None
+        self._launcher_watch: Any = None
+        self._launcher_seen: float | None = None  # monotonic time the launcher's token was last seen
 
     def _check_id(self) -> None:
         if not 0 <= self.cfg.robot_id < self.mission.n_robots:
@@ -244,6 +261,10 @@ class Agent:
             self._recorder.ensure_channel(AGENT_TICK, {"title": "agent tick", "type": "object"})
             self._recorder.add_metadata("agent", {"robot": str(self.robot_id), "incarnation": str(self.incarnation),
                                                   "mission": self.mission.name, "fleet": fleet})
+        if not self.cfg.supervised and self.cfg.launcher_timeout is not None:
+            from runtime.transport.zenoh import AliveWatcher
+
+            self._launcher_watch = AliveWatcher(session, keys.launcher_key(fleet).rsplit("/", 1)[0])
         # Liveliness last: once the launcher sees us, every subscription is in place.
         self._token = declare_alive(session, keys.alive_key(fleet, self.robot_id))
         log.info("robot %d alive (incarnation %x)", self.robot_id, self.incarnation)
@@ -303,13 +324,32 @@ class Agent:
             failures.extend(group.exceptions)
         for exc in failures:  # the log file gets the whole story
             log.error("%s", exc, exc_info=exc)
-        return 1 if failures else 0
+        if failures:
+            return EXIT_FAILED
+        if self.stop_reason == "launcher gone":
+            return EXIT_LAUNCHER_GONE
+        return EXIT_OK
+
+    def launcher_gone(self, why: str) -> None:
+        """The launcher is gone: stop now (the robot's plant is closed, its recording too)."""
+        if self.stop_reason is None:
+            log.warning("robot %d: the launcher is gone (%s): stopping", self.robot_id, why)
+            self.stop_reason = "launcher gone"
+        self.stop.set()
 
     def _stop_requested(self) -> bool:
         """True once the launcher has published a stop (checked at every wait, never blocking)."""
         if not self.stop.is_set() and any(is_stop(p, self.cfg.fleet_key) for p in self._stop_sub.drain()):
             log.info("robot %d: stop requested by the launcher", self.robot_id)
+            self.stop_reason = "stop"
             self.stop.set()
+        watch = self._launcher_watch
+        if watch is not None and not self.stop.is_set():
+            now = time.monotonic()
+            if "launcher" in watch.alive():
+                self._launcher_seen = now
+            elif self._launcher_seen is not None and now - self._launcher_seen > float(self.cfg.launcher_timeout or 0):
+                self.launcher_gone(f"its liveliness token has been gone for {now - self._launcher_seen:.1f} s")
         return self.stop.is_set()
 
     async def _wait_start(self) -> StartMessage | None:
@@ -418,16 +458,44 @@ class Agent:
         rundir.write_json(self.cfg.out_dir / "robots" / self._file_name("json"), stats)
 
 
+def _watch_parent_pipe(loop: asyncio.AbstractEventLoop, agent: Agent) -> None:
+    """Standard input is the launcher's pipe: at EOF (the launcher exited, kill -9 included) stop."""
+    import os
+    import sys
+
+    fd = sys.stdin.fileno()
+
+    def readable() -> None:
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            loop.remove_reader(fd)
+            agent.launcher_gone("its pipe closed")
+
+    os.set_blocking(fd, False)
+    loop.add_reader(fd, readable)
+
+
 async def _main(cfg: AgentConfig) -> int:
     loop = asyncio.get_running_loop()
     async with Agent(cfg) as agent:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, agent.stop.set)
+        if cfg.supervised:
+            _watch_parent_pipe(loop, agent)
         return await agent.run()
 
 
 def run_agent(cfg: AgentConfig) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if cfg.supervised:
+        from runtime.hubproc import parent_death_signal
+
+        parent_death_signal(signal.SIGTERM)  # besides the pipe: the kernel's word that the launcher died
     try:
         import uvloop  # a finer timer and cheaper wake-ups than the default loop
     except ImportError:

@@ -73,6 +73,10 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--fleet-key-file", type=Path,
                    help="sign and check every message with this key (default: $FLEET_KEY if set)")
     _security_args(a)
+    a.add_argument("--supervised", action="store_true",
+                   help="started by fleet run on this host: stop when standard input (its pipe) closes")
+    a.add_argument("--launcher-timeout", type=float, default=3.0,
+                   help="stop when the launcher's liveliness token has been gone this long [s]; 0: never")
     a.add_argument("--restart", type=int, default=0,
                    help="this is the robot's r-th restart: resume its plant from its previous recordings")
 
@@ -176,19 +180,39 @@ def cmd_run(args: argparse.Namespace) -> int:
     if s.get("started"):
         fl = s.get("fleet", {})
         late = fl.get("lateness_ms") or {}
-        _say(f"{s['mission']}: ran {fl.get('robots_recorded', 0)} robots at {args.speed:g}x; "
-             f"tick lateness p50 {late.get('p50', float('nan')):.2f} ms, p99 {late.get('p99', float('nan')):.2f} ms; "
-             f"delivery min {fl.get('delivery_ratio_min') or float('nan'):.4f}")
+        _say(f"{s['mission']}: ran {fl.get('robots_recorded', 0)} of {len(s.get('robots', {}))} robots at "
+             f"{args.speed:g}x; tick lateness p50 {_num(late.get('p50'), '.2f')} ms, "
+             f"p99 {_num(late.get('p99'), '.2f')} ms; links usable min {_num(fl.get('usable_ratio_min'), '.4f')}, "
+             f"delivered min {_num(fl.get('delivery_ratio_min'), '.4f')} of the due ticks")
         for line in s.get("headline", []):
             _say("  " + line)
-        if args.plot and result.exit_code in (0, 1):
+        if args.plot and s.get("robots_recorded", fl.get("robots_recorded")):
             from runtime.app import load_app
 
             raw = missionfile.read_yaml(result.run_dir / "mission.yaml")
             figs = load_app(raw.get("app")).plot(result.run_dir, result.run_dir / "figures")
             _say(f"  figures: {len(figs)} in {result.run_dir / 'figures'}")
     _say(f"run directory: {result.run_dir}")
+    _say(outcome_line("fleet run", s.get("outcome", {}), result.exit_code))
     return result.exit_code
+
+
+def _num(value: Any, fmt: str) -> str:
+    """A number for the terminal; 'unknown' when there is none (never a made-up 0 or 1)."""
+    if value is None or (isinstance(value, float) and value != value):
+        return "unknown"
+    return format(value, fmt)
+
+
+def outcome_line(what: str, outcome: dict[str, Any], code: int) -> str:
+    """The run's last line: its verdict, the exit code and what went wrong."""
+    status = outcome.get("status", "failed" if code else "ok")
+    problems = outcome.get("problems", [])
+    notes = outcome.get("notes", [])
+    if status == "ok":
+        tail = f" ({'; '.join(notes)})" if notes else ""
+        return f"{what}: ok{tail}"
+    return f"{what}: {status.upper()} (exit {code}): " + ("; ".join(problems) or "see above")
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -199,7 +223,9 @@ def cmd_agent(args: argparse.Namespace) -> int:
                                  start_timeout=args.start_timeout, lease_ms=args.lease_ms,
                                  restart=args.restart, fleet_key=auth.load_key(args.fleet_key_file),
                                  fleet=args.fleet, mission_sha256=args.mission_sha256,
-                                 sync_clock=args.sync_clock, security=_security_spec(args)))
+                                 sync_clock=args.sync_clock, security=_security_spec(args),
+                                 supervised=args.supervised,
+                                 launcher_timeout=args.launcher_timeout if args.launcher_timeout > 0 else None))
 
 
 def cmd_merge(args: argparse.Namespace) -> int:

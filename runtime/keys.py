@@ -19,3 +19,8 @@ def ctl_key(fleet: str, what: str) -> str:
 
 def status_key(fleet: str, robot: int) -> str:
     return f"fleet/{fleet}/status/{robot}"
+
+
+def launcher_key(fleet: str) -> str:
+    """The launcher's liveliness token: robots stop when it is gone (docs/reliability.md)."""
+    return f"fleet/{fleet}/ctl/launcher"

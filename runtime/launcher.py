@@ -29,6 +29,8 @@ import msgpack
 import numpy as np
 
 from runtime import auth, keys, missionfile, rundir
+from runtime.agent import EXIT_DATA as AGENT_EXIT_DATA
+from runtime.agent import EXIT_LAUNCHER_GONE as AGENT_EXIT_LAUNCHER_GONE
 from runtime.agent import START_REPEAT_S, StartMessage, stop_payload
 from runtime.app import App, MissionLike
 from runtime.deploy import MissionServer
@@ -74,6 +76,7 @@ class Child:
     reported: bool = False
     killed_on_purpose: bool = False
     restart: int = 0
+    gone_since: float | None = None  # mission time its liveliness was lost (not by the mission's faults)
 
     def tail(self, lines: int = 8) -> list[str]:
         try:
@@ -94,12 +97,13 @@ class RunResult:
 class RouterClient:
     """The launcher as a client of an existing router (``fleet run --router``), shaped like a Hub."""
 
-    def __init__(self, endpoint: str, security: Any = None, config_file: Path | None = None) -> None:
+    def __init__(self, endpoint: str, security: Any = None, config_file: Path | None = None,
+                 lease_ms: int | None = None) -> None:
         from runtime import zenohcfg
         from runtime.transport.zenoh import open_session
 
         config = zenohcfg.config_from_file(config_file, field="--zenoh-config") if config_file is not None \
-            else zenohcfg.client_config([endpoint])
+            else zenohcfg.client_config([endpoint], lease_ms=lease_ms)
         if security is not None:
             from runtime.security import apply_client_security, secure_endpoint
 
@@ -112,6 +116,13 @@ class RouterClient:
     def wait_ready(self, timeout: float = 10.0) -> float:
         return 0.0
 
+    def connected(self) -> bool:
+        """Does this session reach a router right now?"""
+        try:
+            return bool(self.session.info.routers_zid())
+        except Exception:
+            return False
+
     def close(self) -> bool:
         from runtime.transport.zenoh import close_session
 
@@ -123,6 +134,13 @@ def agent_command(mission_file: Path, robot: int, endpoint: str, out: Path, leas
     return [sys.executable, "-m", "runtime", "agent", "--mission", str(mission_file), "--id", str(robot),
             "--connect", endpoint, "--out", str(out), "--lease-ms", str(lease_ms),
             "--start-timeout", f"{start_timeout:g}"]
+
+
+HUB_SILENT_S = 3.0
+"""How long the launcher's session may go without its hub before the hub is checked (and replaced
+if a fresh client cannot reach it either)."""
+
+EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_DATA, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 class Launcher:
@@ -153,6 +171,12 @@ class Launcher:
         self.fault_events: list[dict[str, Any]] = []
         self.events: list[str] = []
         self.timing: dict[str, float] = {}
+        self.hubproc: Any = None
+        self.hub_events: list[dict[str, Any]] = []  # hub lost / replaced / back, launcher stalls
+        self.hub_down_s = 0.0  # wall time the launcher's session had no hub, in total
+        self.lost_robots: dict[int, float] = {}  # robot -> mission time it was lost (not by a fault)
+        self.signals = 0
+        self._next_hub_check = 0.0
 
     def say(self, text: str) -> None:
         self.events.append(text)
@@ -161,26 +185,45 @@ class Launcher:
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         self.interrupted = True
+        self.signals += 1
+        if self.signals == 2:  # the handler stays ours until the run directory is written
+            print("fleet run: already stopping; the run directory is being written", file=sys.stderr, flush=True)
         self.stop.set()
 
     # ----------------------------------------------------------------------------------
     def run(self) -> RunResult:
-        from runtime.transport.zenoh import AliveWatcher, Hub, ZenohTransport
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return self._run()
+        finally:  # only now: a second Ctrl-C while the run directory is written must not cut it short
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    def _run(self) -> RunResult:
+        from runtime.hubproc import HUB_LEASE_MS, HubProcess
+        from runtime.transport.zenoh import AliveWatcher, ZenohTransport, declare_alive
 
         m = self.mission
         run_dir = rundir.new_run_dir(m.name, self.cfg.out)
         mission_file = rundir.write_mission(run_dir, m.resolved())
         (run_dir / "logs").mkdir(exist_ok=True)
         t_launch = time.monotonic()
-        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         hub = None
         code = 0
+        started = False
         try:
-            hub = RouterClient(self.cfg.router, self._security("launcher"), self.cfg.zenoh_config) \
-                if self.cfg.router else self._open_hub(Hub)
+            if self.cfg.router:
+                hub = RouterClient(self.cfg.router, self._security("launcher"), self.cfg.zenoh_config)
+            else:
+                # The hub runs in a process of its own: a launcher that is stopped or busy does not
+                # stop the fleet's traffic, and a hub that stops answering can be replaced.
+                self.hubproc = HubProcess(self._hub_spec(HUB_LEASE_MS), run_dir / "logs" / "hub.log")
+                self.hubproc.start()
+                hub = RouterClient(self.hubproc.endpoint, self._security("launcher"), lease_ms=HUB_LEASE_MS)
             self.timing["hub_ready_s"] = time.monotonic() - t_launch
             session = hub.session
             server = MissionServer(session, m.fleet, mission_file.read_text(), self.cfg.fleet_key)  # noqa: F841
+            token = declare_alive(session, keys.launcher_key(m.fleet))  # noqa: F841  robots follow it
             watcher: AliveWatcher[int] = AliveWatcher(session, f"fleet/{m.fleet}/alive", parse=int)
             status_rx = ZenohTransport(session, own_session=False, depth=4)
             status = {i: status_rx.subscribe(keys.status_key(m.fleet, i)) for i in range(m.n_robots)}
@@ -190,7 +233,7 @@ class Launcher:
             expected = set(range(m.n_robots))
             timeout = self._alive_timeout()
             if not self._wait_alive(watcher, expected, timeout, hub.endpoint):
-                code = 1 if not self.interrupted else 130
+                code = EXIT_FAILED if not self.interrupted else EXIT_INTERRUPTED
                 return self._finish(run_dir, code, started=False)
             self.timing["all_alive_s"] = time.monotonic() - t_launch
             t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
@@ -199,14 +242,15 @@ class Launcher:
             self.say(f"fleet run {m.name}: {m.n_robots} robots alive "
                      f"({len(self.local)} local) in {self.timing['all_alive_s']:.2f} s; "
                      f"hub {hub.endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
-            code = self._supervise(session, start, watcher, status)
+            started = True
+            code = self._supervise(hub, start, watcher, status)
         finally:
-            for s, h in old.items():
-                signal.signal(s, h)
             self._stop_children(hub)
             if hub is not None:
                 hub.close()
-        return self._finish(run_dir, code, started=True)
+            if self.hubproc is not None:
+                self.hubproc.close()
+        return self._finish(run_dir, code, started=started)
 
     def _spawn(self, i: int, mission_file: Path, endpoint: str, run_dir: Path, restart: int = 0) -> None:
         log_path = run_dir / "logs" / (f"robot-{i}-{restart}.log" if restart else f"robot-{i}.log")
@@ -218,10 +262,11 @@ class Launcher:
             argv += ["--fleet-key-file", str(self.cfg.fleet_key_file)]
         if restart:
             argv += ["--restart", str(restart)]
+        argv += ["--supervised"]  # stdin is our pipe: when it closes, the launcher is gone
         with log_path.open("wb") as log:
             proc = subprocess.Popen(
                 argv,
-                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT,
                 start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the children
                 env=self._child_env(),
             )
@@ -236,6 +281,7 @@ class Launcher:
         procs = self.retired + list(self.children.values())
         rundir.write_json(self.run_dir / "pids.json", {
             "launcher": os.getpid(), "hub": self.hub_endpoint,
+            "hub_pid": self.hubproc.pid if self.hubproc is not None else None,
             "robots": {str(i): c.proc.pid for i, c in self.children.items()},
             "all": [c.proc.pid for c in procs],
         })
@@ -251,24 +297,35 @@ class Launcher:
         return SecuritySpec.from_dir(self.cfg.certs, identity, mtls=self.cfg.mtls, usrpwd=self.cfg.usrpwd,
                                      acl=self.cfg.acl and identity == "router")  # the router enforces it
 
-    def _open_hub(self, hub_cls: Any) -> Any:
-        from runtime import zenohcfg
-
-        spec = self._security("router")
-        if spec is None:
-            hub = hub_cls([self.cfg.listen])
-            hub.wait_ready(timeout=10.0)
-            return hub
-        from runtime.security import apply_client_security, apply_router_security, secure_endpoint
-
+    def _hub_spec(self, lease_ms: int) -> dict[str, Any]:
+        """What the hub process needs to open the hub (runtime.hubproc)."""
         m = self.mission
-        config = apply_router_security(zenohcfg.router_config([secure_endpoint(self.cfg.listen)]), spec,
-                                       fleet=m.fleet, robots=m.n_robots)
-        hub = hub_cls(config=config)
-        client = apply_client_security(zenohcfg.client_config([hub.endpoint], timeout_ms=10000),
-                                       self._security("launcher"))
-        hub.wait_ready(timeout=10.0, client=client)
-        return hub
+        spec: dict[str, Any] = {"listen": [self.cfg.listen], "lease_ms": lease_ms}
+        if self.cfg.certs is not None:
+            spec.update(certs=str(self.cfg.certs), mtls=self.cfg.mtls, usrpwd=self.cfg.usrpwd, acl=self.cfg.acl,
+                        fleet=m.fleet, robots=m.n_robots)
+        return spec
+
+    def _hub_reachable(self, timeout: float = 2.0) -> bool:
+        """Can a fresh client reach the hub and get its answer? (Our own session may just be late.)"""
+        from runtime import zenohcfg
+        from runtime.transport.zenoh import close_session, open_session, ping_hub
+
+        assert self.hubproc is not None
+        config = zenohcfg.client_config([self.hubproc.endpoint], timeout_ms=int(timeout * 1000))
+        spec = self._security("launcher")
+        if spec is not None:
+            from runtime.security import apply_client_security
+
+            config = apply_client_security(config, spec)
+        try:
+            client = open_session(config, timeout=timeout + 1.0)
+        except Exception:
+            return False
+        try:
+            return ping_hub(client, timeout=timeout) == self.hubproc.zid
+        finally:
+            close_session(client, timeout=1.0)
 
     def _agent_security_args(self, i: int) -> list[str]:
         if self.cfg.certs is None:
@@ -326,9 +383,9 @@ class Launcher:
                 return False
         return False
 
-    def _supervise(self, session: Any, start: StartMessage, watcher: Any,
-                   status: dict[int, Any]) -> int:
+    def _supervise(self, hub: Any, start: StartMessage, watcher: Any, status: dict[int, Any]) -> int:
         m = self.mission
+        session = hub.session
         period = m.sample_time / start.speed
         n_ticks = int(math.floor(m.duration / m.sample_time + 1e-9)) + 1
         t0 = start.t0_unix_ns * 1e-9
@@ -343,13 +400,38 @@ class Launcher:
         pending = [f for f in faults.timed() if f.robot in self.local] if faults is not None else []
         conts: list[tuple[float, int]] = []  # (mission time, robot) of SIGCONTs due
         restarts: dict[int, int] = {}
+        last_loop = time.monotonic()
+        hub_silent_since: float | None = None  # monotonic time our session lost its hub
+        settle_until = 0.0  # after a stall of the launcher itself, give its session time to come back
         with LazyProgress(m.duration, f"run {m.name}", enabled=self.cfg.progress, delay=0.0) as bar:
             while not self.stop.is_set():
                 now = time.time()
-                if now - last_start >= START_REPEAT_S:
-                    session.put(start_key, payload)
-                    last_start = now
+                mono = time.monotonic()
                 t_now = (now - t0) * start.speed
+                if mono - last_loop > max(1.0, 5 * period):  # we were stopped (SIGSTOP, Ctrl-Z) or starved
+                    self._hub_event(t_now, "launcher_stalled", f"the launcher did not run for {mono - last_loop:.1f} s "
+                                    "(the robots and the hub went on)")
+                    settle_until = mono + HUB_SILENT_S
+                last_loop = mono
+                connected = hub.connected()
+                if not connected:
+                    if hub_silent_since is None:
+                        hub_silent_since = mono
+                        self._hub_event(t_now, "hub_lost", "the launcher lost its hub")
+                    self._check_hub(t_now, mono, hub_silent_since, settle_until)
+                    last_loop = time.monotonic()  # the check may block for a moment: not a stall
+                elif hub_silent_since is not None:
+                    self.hub_down_s += mono - hub_silent_since
+                    self._hub_event(t_now, "hub_back", f"the launcher reaches its hub again after "
+                                    f"{mono - hub_silent_since:.1f} s")
+                    hub_silent_since = None
+                    settle_until = mono + 1.0  # liveliness tokens come back a moment after the session
+                if connected and now - last_start >= START_REPEAT_S:
+                    try:
+                        session.put(start_key, payload)
+                    except Exception:  # a session in the middle of reconnecting
+                        pass
+                    last_start = now
                 while pending and pending[0].at <= t_now:
                     self._inject(pending.pop(0), t_now, conts, restarts)
                 for item in [c for c in conts if c[0] <= t_now]:
@@ -359,13 +441,17 @@ class Launcher:
                         _signal(child.proc, signal.SIGCONT)
                         self._fault_event(t_now, "resume", item[1], f"robot {item[1]} resumed (SIGCONT)")
                 failed |= self._reap(started=True)
-                alive_now = set(watcher.alive())
-                # After the last tick the robots leave as they should: only earlier is it news.
-                for i in sorted(seen_alive - alive_now) if t_now < m.duration else ():
-                    self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is gone (its liveliness token was dropped)")
-                for i in sorted(alive_now - seen_alive):
-                    self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is back")
-                seen_alive = alive_now
+                if connected and mono >= settle_until:
+                    alive_now = set(watcher.alive())
+                    # After the last tick the robots leave as they should: only earlier is it news.
+                    for i in sorted(seen_alive - alive_now) if t_now < m.duration else ():
+                        self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is gone (its liveliness token was dropped)")
+                        if not (faults is not None and (faults.down(i, t_now) or faults.stalled(i, t_now))):
+                            self.lost_robots.setdefault(i, t_now)
+                    for i in sorted(alive_now - seen_alive):
+                        self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is back")
+                        self.lost_robots.pop(i, None)
+                    seen_alive = alive_now
                 running = [c for c in self.children.values() if c.proc.poll() is None]
                 if now > end_wall + max(2.0, 10 * period) or (self.children and not running and now > t0
                                                                 and not pending):
@@ -376,10 +462,40 @@ class Launcher:
                 due = [f.at for f in pending[:1]] + [c[0] for c in conts]
                 wait = 0.1 if not due else min(0.1, max(0.0, t0 + min(due) / start.speed - time.time()))
                 self.stop.wait(wait)
+        if hub_silent_since is not None:
+            self.hub_down_s += time.monotonic() - hub_silent_since
+            self._hub_event((time.time() - t0) * start.speed, "hub_lost_at_end",
+                            f"the hub was unreachable for the last {time.monotonic() - hub_silent_since:.1f} s")
         if self.interrupted:
             self.say("fleet run: interrupted; stopping every robot")
-            return 130
-        return 1 if failed else 0
+            return EXIT_INTERRUPTED
+        return EXIT_FAILED if failed else EXIT_OK
+
+    def _hub_event(self, t: float, kind: str, detail: str) -> None:
+        self.hub_events.append({"t": t, "kind": kind, "robot": None, "detail": detail})
+        self.say(f"fleet run: t = {t:.1f} s: {detail}")
+
+    def _check_hub(self, t_now: float, mono: float, silent_since: float, settle_until: float) -> None:
+        """Our session has had no hub since ``silent_since``: replace a hub that died or stopped answering."""
+        hp = self.hubproc
+        if hp is None:
+            return  # an external router (--router): nothing to replace; the outage is reported
+        if not hp.alive():
+            code = hp.proc.returncode if hp.proc is not None else None
+            took = hp.restart()
+            self._hub_event(t_now, "hub_replaced", f"the hub exited (code {code}); a new one took {took:.2f} s "
+                            f"on {hp.endpoint}")
+            self._write_pids()
+            return
+        if mono - silent_since < HUB_SILENT_S or mono < max(settle_until, self._next_hub_check):
+            return
+        self._next_hub_check = mono + HUB_SILENT_S
+        if self._hub_reachable():
+            return  # the hub answers others; our own session is only late to reconnect
+        took = hp.restart()
+        self._hub_event(t_now, "hub_replaced", f"the hub stopped answering; a new one took {took:.2f} s "
+                        f"on {hp.endpoint}")
+        self._write_pids()
 
     def _fault_event(self, t: float, kind: str, robot: int, detail: str) -> None:
         self.fault_events.append({"t": t, "kind": kind, "robot": robot, "detail": detail})
@@ -433,6 +549,8 @@ class Launcher:
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
+        for c in [*self.retired, *self.children.values()]:
+            _close_pipe(c.proc)  # the agents' own signal that the launcher is gone
         alive = [c for c in alive if c.proc.poll() is None]
         for c in alive:
             _signal(c.proc, signal.SIGCONT)  # a stalled child must wake up to obey
@@ -455,16 +573,93 @@ class Launcher:
         summary: dict[str, Any] = {"mode": "run", "mission": self.mission.name, "speed": self.cfg.speed,
                                    "local_robots": list(self.local), "timing": self.timing,
                                    "exit_codes": {str(i): c.proc.returncode for i, c in self.children.items()},
-                                   "fault_events": self.fault_events,
+                                   "fault_events": self.fault_events, "hub_events": self.hub_events,
                                    "events": self.events, "started": started}
         if started:
-            summary.update(merge(self.app, self.mission, run_dir, events=self.fault_events))
+            events = sorted(self.fault_events + self.hub_events, key=lambda e: e["t"])
+            summary.update(merge(self.app, self.mission, run_dir, events=events))
             try:
                 summary.update(self.app.summarize(self.mission, run_dir))
             except Exception as exc:  # a run cut short may not have enough ticks to summarise
                 summary["summary_error"] = f"{type(exc).__name__}: {exc}"
+        summary["outcome"] = self._outcome(summary, code, started)
+        code = summary["outcome"]["exit_code"]
         rundir.write_json(run_dir / "summary.json", summary)
         return RunResult(run_dir, code, summary, self.events)
+
+    def _outcome(self, summary: dict[str, Any], code: int, started: bool) -> dict[str, Any]:
+        """Judge the run against what the mission scheduled: the verdict, its exit code and why."""
+        m = self.mission
+        problems: list[str] = []
+        notes: list[str] = []
+        data_lost = False
+        if not started:
+            problems.append("the mission never started")
+        robots = summary.get("robots", {})
+        for i in range(m.n_robots) if started else ():
+            r = robots.get(str(i), {})
+            if not r.get("recorded"):
+                if i in self.local:
+                    problems.append(f"robot {i} recorded nothing")
+                else:
+                    problems.append(f"robot {i} (remote): no recording here, outcome unknown "
+                                    "(copy its recording into robots/ and run fleet merge)")
+                continue
+            if r.get("missed_ticks", 0) > 0:
+                problems.append(f"robot {i} ran {r['ticks']} of {r['due']} due ticks")
+            if r.get("restart_catch_up_ticks"):
+                notes.append(f"robot {i} took {r['restart_catch_up_ticks']} ticks to come back after its restart")
+        for i, t in sorted(self.lost_robots.items()):
+            problems.append(f"robot {i} was lost at t = {t:.1f} s and not back")
+        for c in [*self.retired, *self.children.values()]:
+            rc = c.proc.returncode
+            if rc is None or c.killed_on_purpose or rc == 0:
+                continue
+            if rc == AGENT_EXIT_DATA:
+                data_lost = True
+                problems.append(f"robot {c.robot} could not record everything (see {c.log_path.name})")
+            elif rc == AGENT_EXIT_LAUNCHER_GONE:
+                problems.append(f"robot {c.robot} stopped: it lost its launcher")
+            else:
+                how = f"signal {signal.Signals(-rc).name}" if rc < 0 else f"code {rc}"
+                problems.append(f"robot {c.robot} exited with {how}")
+        threshold = _usable_threshold(m)
+        if started and threshold is not None:
+            low = sorted((v["usable_ratio"], name) for name, v in summary.get("links", {}).items()
+                         if v.get("usable_ratio") is not None and v["usable_ratio"] < threshold)
+            if low:
+                worst = ", ".join(f"{name} {ratio:.2f}" for ratio, name in low[:3])
+                more = f" and {len(low) - 3} more" if len(low) > 3 else ""
+                problems.append(f"{len(low)} links usable under {threshold:.2f} of the due ticks: {worst}{more}")
+        if self.hubproc is not None and self.hubproc.restarts:
+            problems.append(f"the hub stopped answering and was replaced {self.hubproc.restarts} time(s)")
+        elif self.cfg.router and any(e["kind"] in ("hub_lost", "hub_lost_at_end") for e in self.hub_events):
+            problems.append(f"the router was unreachable for {self.hub_down_s:.1f} s")
+        stalls = [e for e in self.hub_events if e["kind"] == "launcher_stalled"]
+        if stalls:
+            notes.append(f"the launcher itself did not run {len(stalls)} time(s) (the fleet went on)")
+        if code == EXIT_INTERRUPTED:
+            status, code = "interrupted", EXIT_INTERRUPTED
+        elif data_lost:
+            status, code = "data lost", EXIT_DATA
+        elif problems or code != EXIT_OK:
+            status, code = "failed", EXIT_FAILED
+            if not problems:
+                problems.append("a robot failed (see the log lines above)")
+        else:
+            status = "ok"
+        return {"status": status, "exit_code": code, "problems": problems, "notes": notes,
+                "min_usable_ratio": threshold}
+
+
+def _usable_threshold(mission: MissionLike) -> float | None:
+    """The usable ratio under which a link fails the run: the mission's ``network.min_usable_ratio``;
+    by default 0.5, or no threshold when the mission injects network faults (set one to judge them)."""
+    value = getattr(mission, "min_usable_ratio", None)
+    if value is not None:
+        return float(value)
+    faults = getattr(mission, "network_faults", None)
+    return None if faults is not None and faults.enabled else 0.5
 
 
 def id_ranges(ids: list[int]) -> str:
@@ -478,6 +673,14 @@ def id_ranges(ids: list[int]) -> str:
         else:
             out.append(str(i))
     return ", ".join(out)
+
+
+def _close_pipe(proc: subprocess.Popen[bytes]) -> None:
+    try:
+        if proc.stdin is not None:
+            proc.stdin.close()
+    except OSError:
+        pass
 
 
 def _signal(proc: subprocess.Popen[bytes], sig: int) -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -109,6 +109,10 @@ class RobotStream:
         self.published: set[int] = set()  # ticks after which this robot sent an estimate
         self.ticked: set[int] = set()
         self.used: dict[int, int] = defaultdict(int)  # sender -> ticks its estimate was used
+        self.in_force: dict[int, set[int]] = defaultdict(set)  # sender -> ticks its link was in force here
+        self.first_tick: int | None = None
+        self.accepted_before: Counter[str] = Counter()  # accepted per sender by earlier processes
+        self.last_tick: int | None = None
         self.fault_parts: list[dict[str, Any]] = []  # link counters of earlier processes (restarts)
 
     def at(self, k: int) -> dict[str, Any] | None:
@@ -124,13 +128,20 @@ class RobotStream:
             self.lateness.append(late)
             self.published.add(k)
         self.ticked.add(k)
+        if self.first_tick is None:
+            self.first_tick = k
+        self.last_tick = k
         for j in tk["used"]:
             self.used[j] += 1
+        for j in (*tk["used"], *tk["missing"]):
+            self.in_force[j].add(k)
         for j, age in zip(tk["used"], tk["ages"], strict=True):
             self.ages[j].append(age)
         self.missing_ticks += bool(tk["missing"])
         if self.last and tk.get("sent", 0) < self.last.get("sent", 0):  # a restarted process: counters restart
             self.fault_parts.append(self.last.get("faults", {}))
+            for j, c in self.last.get("accepted_per_sender", {}).items():
+                self.accepted_before[j] += int(c)
         self.last = {key: v for key, v in tk.items() if key != "record"}
         self.last_record = tk["record"]
         return tk
@@ -202,45 +213,118 @@ def _pct(values: list[float]) -> dict[str, float] | None:
             "mean": float(a.mean())}
 
 
+class Schedule:
+    """What the mission schedules, tick by tick: which robots are meant to run and which links
+    are meant to be in force. Delivery is measured against it, so an outage that lasts to the
+    end of the run (nothing received at all) is seen as such."""
+
+    def __init__(self, mission: MissionLike, n_ticks: int) -> None:
+        self.mission = mission
+        self.n_ticks = n_ticks
+        self.T = mission.sample_time
+        self.faults = getattr(mission, "robot_faults", None)
+        self.proximity = mission.topology.needs_positions()
+
+    def up(self, robot: int, k: int) -> bool:
+        """Is ``robot`` meant to tick (and publish) at tick k: not killed, not stalled by the mission?"""
+        f = self.faults
+        t = k * self.T
+        return f is None or not (f.down(robot, t) or f.stalled(robot, t))
+
+    def restart_ticks(self, robot: int) -> list[int]:
+        """Ticks at which the mission restarts ``robot``."""
+        f = self.faults
+        if f is None:
+            return []
+        return [int(math.ceil(x.at / self.T - 1e-9)) for x in f.timed() if x.kind == "restart" and x.robot == robot]
+
+    def due_ticks(self, robot: int) -> set[int]:
+        return {k for k in range(self.n_ticks) if self.up(robot, k)}
+
+    def messages_due(self, j: int, i: int) -> int:
+        """Estimates j was meant to send i: one per tick k at which j runs and i runs at k + 1 (the
+        estimate of tick k is for tick k + 1), whatever the graph in force."""
+        return sum(1 for k in range(self.n_ticks - 1) if self.up(j, k) and self.up(i, k + 1))
+
+    def link_due(self, j: int, i: int, receiver: RobotStream | None) -> int:
+        """Ticks k >= 1 at which i was meant to use j's estimate of tick k-1: both meant to run and
+        the link j -> i in force (by the schedule; for a proximity graph, as i saw it)."""
+        due = 0
+        topo = self.mission.topology
+        for k in range(1, self.n_ticks):
+            if not (self.up(i, k) and self.up(j, k - 1)):
+                continue
+            if self.proximity:
+                ok = receiver is not None and k in receiver.in_force.get(j, ())
+            else:
+                ok = j in topo.in_neighbours(k * self.T, i)
+            due += ok
+        return due
+
+
 def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, RobotStream],
                     n_ticks: int) -> dict[str, Any]:
     robots: dict[str, Any] = {}
     links: dict[str, Any] = {}
+    sched = Schedule(mission, n_ticks)
     sent_by = {i: int(s.last.get("sent", 0)) for i, s in streams.items()}
-    for i, st in sorted(streams.items()):
+    for i in range(mission.n_robots):
+        st = streams.get(i)
         stats_file = run_dir / "robots" / f"robot-{i}.json"
-        stats = json.loads(stats_file.read_text()) if stats_file.is_file() else {}
-        last = st.last
+        try:
+            stats = json.loads(stats_file.read_text()) if stats_file.is_file() else None
+        except (OSError, ValueError):
+            stats = None
+        due = sched.due_ticks(i)
+        ticked = st.ticked if st is not None else set()
+        missed = sorted(due - ticked)
+        # Ticks a restarted process had not yet reached (its start-up), reported apart.
+        catch_up = 0
+        for r in sched.restart_ticks(i):
+            after = [k for k in ticked if k >= r]
+            first = min(after) if after else n_ticks
+            catch_up += sum(1 for k in missed if r <= k < first)
+        last = st.last if st is not None else {}
         robots[str(i)] = {
-            "ticks": st.ticks, "of": n_ticks,
-            "lateness_ms": {k: 1e3 * v for k, v in (_pct(st.lateness) or {}).items()} or None,
-            "deadline_misses": stats.get("deadline_misses", 0),
-            "sent": last.get("sent", 0), "received": last.get("received", 0),
-            "accepted": last.get("accepted", 0), "rejected": last.get("rejected", {}),
-            "ticks_with_missing_neighbour": st.missing_ticks,
+            "ticks": st.ticks if st is not None else 0, "of": n_ticks, "due": len(due),
+            "missed_ticks": len(missed) - catch_up, "restart_catch_up_ticks": catch_up,
+            "first_tick": st.first_tick if st is not None else None,
+            "last_tick": st.last_tick if st is not None else None,
+            "recorded": st is not None and st.ticks > 0,
+            "stats_file": stats is not None,
+            "lateness_ms": ({k: 1e3 * v for k, v in (_pct(st.lateness) or {}).items()} or None)
+            if st is not None else None,
+            "deadline_misses": stats.get("deadline_misses") if stats is not None else None,
+            "sent": last.get("sent"), "received": last.get("received"),
+            "accepted": last.get("accepted"), "rejected": last.get("rejected", {}),
+            "ticks_with_missing_neighbour": st.missing_ticks if st is not None else None,
         }
-        if not st.ticks:
-            continue
         accepted = last.get("accepted_per_sender", {})
         expected = last.get("expected_per_sender", {})
-        for j in sorted({j for g in mission.topology.graphs for j in g.in_neighbours[i]}):
-            got = int(accepted.get(str(j), 0))
+        for j in sorted({j for g in mission.topology.graphs for j in g.in_neighbours[i]}
+                        if not sched.proximity else (set(st.in_force) if st is not None else set())):
+            got = int(accepted.get(str(j), 0)) + (st.accepted_before[str(j)] if st is not None else 0)
             exp = int(expected.get(str(j), 0))
-            # Ticks of i at which j's estimate of the previous tick could have been used: unlike the
-            # sequence-number ratio, this sees a link that died (expected messages never seen).
-            sender = streams.get(j)
-            due = len({k for k in st.ticked if sender is not None and k - 1 in sender.published})
+            link_due = sched.link_due(j, i, st)
+            msgs_due = sched.messages_due(j, i)
+            used = st.used.get(j, 0) if st is not None else 0
             links[f"{j}->{i}"] = {
-                "sent_by_sender": sent_by.get(j), "accepted": got, "expected": exp,
-                "delivery_ratio": (got / exp) if exp else None,
-                "usable_ticks": st.used.get(j, 0), "due_ticks": due,
-                "usable_ratio": (min(1.0, st.used.get(j, 0) / due)) if due else None,
-                "age_s": _pct(st.ages.get(j, [])),
+                "sent_by_sender": sent_by.get(j), "accepted": got,
+                # Between the first and the last message accepted: blind to an outage at either end.
+                "expected": exp, "sequence_ratio": (got / exp) if exp else None,
+                # Against the schedule: every estimate j was meant to send i, and every tick at which
+                # i was meant to use one (the link in force).
+                "due_messages": msgs_due, "delivery_ratio": min(1.0, got / msgs_due) if msgs_due else None,
+                "due_ticks": link_due, "usable_ticks": used,
+                "usable_ratio": min(1.0, used / link_due) if link_due else None,
+                "age_s": _pct(st.ages.get(j, [])) if st is not None else None,
             }
     all_late = [v for st in streams.values() for v in st.lateness]
     link_stats = merge_link_stats([p for st in streams.values() for p in [*st.fault_parts, st.last.get("faults", {})]])
     ratios = [v["delivery_ratio"] for v in links.values() if v["delivery_ratio"] is not None]
     usable = [v["usable_ratio"] for v in links.values() if v["usable_ratio"] is not None]
+    worst = min(((v["usable_ratio"], name) for name, v in links.items() if v["usable_ratio"] is not None),
+                default=(None, None))
     return {
         "robots": robots,
         "links": links,
@@ -250,6 +334,8 @@ def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, Robo
             "delivery_ratio_min": min(ratios) if ratios else None,
             "delivery_ratio_mean": float(np.mean(ratios)) if ratios else None,
             "usable_ratio_min": min(usable) if usable else None,
+            "usable_ratio_mean": float(np.mean(usable)) if usable else None,
+            "worst_link": worst[1],
             "robots_recorded": sum(1 for st in streams.values() if st.ticks),
         },
     }

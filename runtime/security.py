@@ -274,7 +274,8 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
       query ``F/ctl/**`` and ``ping_key`` (the hub's diagnostic), and receive
       everything the router forwards on ``F/**`` and ``ping_key``;
     - the launcher (subject ``launcher``) may put on ``F/ctl/**``, answer queries
-      there (declare a queryable, reply) and query ``F/**``;
+      there (declare a queryable, reply), declare its liveliness token there
+      (``F/ctl/launcher``) and query ``F/**``;
     - nothing else: no other key, no deletes, and no access to Zenoh's admin space
       (``@/**``) from any client.
 
@@ -297,7 +298,7 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
         _rule("fleet-receive", "egress",
               ["put", "liveliness_token", "declare_subscriber", "declare_queryable", "reply"],
               [fleet_all, ping_key]),
-        _rule("launcher-control", "ingress", ["put", "declare_queryable", "reply"], [ctl_all]),
+        _rule("launcher-control", "ingress", ["put", "declare_queryable", "reply", "liveliness_token"], [ctl_all]),
         _rule("launcher-observe", "ingress", ["query"], [fleet_all]),
         _rule("launcher-answer", "egress", ["query"], [ctl_all]),
     ]

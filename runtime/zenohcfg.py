@@ -28,6 +28,11 @@ DEFAULT_CONNECT_TIMEOUT_MS = 5000
 
 _RETRY = {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}
 
+OPEN_TIMEOUT_MS = 2000
+"""Bound on one connection handshake. Zenoh's default (10 s) is also how long a client that
+lost its hub waits on a handshake sent into the void before it tries again: with it, a hub
+replaced on the same endpoint is found again within about this long."""
+
 
 def _set(config: zenoh.Config, key: str, value: Any, *, field: str = "") -> None:
     try:
@@ -85,6 +90,7 @@ def client_config(
     _set(c, "connect/timeout_ms", int(timeout_ms))
     _set(c, "connect/exit_on_failure", True)
     _set(c, "connect/retry", _RETRY)
+    _set(c, "transport/unicast/open_timeout", OPEN_TIMEOUT_MS)
     if lease_ms is not None:
         _set(c, "transport/link/tx/lease", int(lease_ms))
     return c
