@@ -46,6 +46,9 @@ EXIT_OK, EXIT_FAILED, EXIT_DATA, EXIT_LAUNCHER_GONE = 0, 1, 3, 4
 """An agent's exit codes: done; failed; its recording failed (the robot went on, data were lost);
 it stopped because its launcher was gone (docs/reliability.md)."""
 
+LAUNCHER_PID_ENV = "FLEET_LAUNCHER_PID"
+"""Set by the launcher for its children: the parent a supervised agent must still have."""
+
 LAUNCHER_TIMEOUT_S = 3.0
 """A robot that is not the launcher's own child stops this long after the launcher's liveliness
 token is gone (the hub notices a dead session within its lease, 2 s)."""
@@ -493,9 +496,13 @@ async def _main(cfg: AgentConfig) -> int:
 def run_agent(cfg: AgentConfig) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if cfg.supervised:
+        import os
+
         from runtime.hubproc import parent_death_signal
 
         parent_death_signal(signal.SIGTERM)  # besides the pipe: the kernel's word that the launcher died
+        if str(os.getppid()) != os.environ.get(LAUNCHER_PID_ENV, str(os.getppid())):
+            return EXIT_LAUNCHER_GONE  # it died while we were starting, before we could follow it
     try:
         import uvloop  # a finer timer and cheaper wake-ups than the default loop
     except ImportError:

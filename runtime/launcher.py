@@ -31,7 +31,7 @@ import numpy as np
 from runtime import auth, keys, missionfile, rundir
 from runtime.agent import EXIT_DATA as AGENT_EXIT_DATA
 from runtime.agent import EXIT_LAUNCHER_GONE as AGENT_EXIT_LAUNCHER_GONE
-from runtime.agent import START_REPEAT_S, StartMessage, stop_payload
+from runtime.agent import LAUNCHER_PID_ENV, START_REPEAT_S, StartMessage, stop_payload
 from runtime.app import App, MissionLike
 from runtime.deploy import MissionServer
 from runtime.errors import FleetError
@@ -339,7 +339,7 @@ class Launcher:
         return args
 
     def _child_env(self) -> dict[str, str]:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", LAUNCHER_PID_ENV: str(os.getpid())}
         if self.cfg.fleet_key is None:
             env.pop(auth.ENV_VAR, None)  # an unsigned fleet: children must not sign either
         return env

@@ -123,7 +123,8 @@ def fleet_process(args: list[str]) -> Iterator[Proc]:
         proc.kill()
         if out is not None and (out / "pids.json").is_file():
             info = json.loads((out / "pids.json").read_text())
-            kill_pids(info.get("all") or list(info["robots"].values()))
+            kill_pids([*(info.get("all") or list(info["robots"].values())),
+                       *([info["hub_pid"]] if info.get("hub_pid") else [])])
 
 
 @contextmanager
