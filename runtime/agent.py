@@ -12,6 +12,12 @@ Everything the robot does is written to its own recording as it goes
 agent leaves everything up to its last tick; the launcher merges them.
 Signals only set an event; shutdown cancels and awaits every task and closes the
 session within a bound, whether or not Zenoh answers.
+
+A recording that fails (a full disk, an I/O error) never stops the robot: the
+failure is logged once, the robot goes on ticking and publishing, the error goes
+into ``robots/robot-<i>.json`` (``recording_error``, ``recording_dropped``) if that
+can still be written, and the agent exits with :data:`EXIT_RECORDING` (3) at its
+end so the launcher knows the recording is incomplete.
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ log = logging.getLogger("fleet.agent")
 AGENT_TICK = "/agent/tick"
 START_REPEAT_S = 0.5
 STATUS_PERIOD_S = 0.25  # progress for the launcher: a few times a second is plenty
+EXIT_RECORDING = 3
+"""Exit code of an agent that ran its ticks but whose recording (or counters file) failed."""
 
 
 @dataclass(frozen=True)
@@ -178,6 +186,8 @@ class Agent:
         self._transport: Any = None
         self._token: Any = None
         self._recorder: Recorder | None = None
+        self.recording_error: str | None = None
+        """The first failure to record (the recorder's, or writing robot-<i>.json), or None."""
         self._tasks: asyncio.TaskGroup | None = None
 
     def _check_id(self) -> None:
@@ -384,6 +394,10 @@ class Agent:
                 rec["work"] = [w1 - w0, time.perf_counter() - w1]  # [step+publish, status+record] of this tick
                 self._recorder.write(AGENT_TICK, t, rec)
                 self._recorder.flush()  # a killed agent keeps every tick up to this one
+                if self._recorder.error is not None and self.recording_error is None:
+                    self.recording_error = self._recorder.error  # once; the robot goes on regardless
+                    log.error("robot %d: recording failed at t = %.4g s: %s; the robot goes on, "
+                              "unrecorded", self.robot_id, t, self.recording_error)
             self.ticks_done += 1
             k += 1
         log.info("robot %d: done after %d ticks", self.robot_id, self.ticks_done)
@@ -415,7 +429,28 @@ class Agent:
                            if lat.n else None),
             **(self.host.stats() if hasattr(self, "host") else {}),
         }
-        rundir.write_json(self.cfg.out_dir / "robots" / self._file_name("json"), stats)
+        rec = self._recorder
+        if rec is not None:
+            rec.close()  # first, so that a failure to finish the file is reported here too (idempotent)
+        if rec is not None and rec.error is not None:
+            self.recording_error = self.recording_error or rec.error
+            stats["recording_error"] = rec.error
+            stats["recording_dropped"] = rec.dropped
+        path = self.cfg.out_dir / "robots" / self._file_name("json")
+        try:
+            rundir.write_json(path, stats)
+        except OSError as exc:  # the disk is full or gone: the exit code still tells
+            self.recording_error = self.recording_error or f"{path}: {exc.strerror or exc}"
+            log.error("robot %d: cannot write %s: %s", self.robot_id, path, exc.strerror or exc)
+
+    def exit_code(self, code: int) -> int:
+        """The agent's exit code: ``code`` of :meth:`run`, or :data:`EXIT_RECORDING` if it ran
+        cleanly but did not record everything (call after the ``async with`` block)."""
+        rec = self._recorder
+        if rec is not None and rec.error is not None and self.recording_error is None:
+            self.recording_error = rec.error  # the footer could not be written at close
+            log.error("robot %d: recording failed at close: %s", self.robot_id, rec.error)
+        return EXIT_RECORDING if code == 0 and self.recording_error is not None else code
 
 
 async def _main(cfg: AgentConfig) -> int:
@@ -423,7 +458,8 @@ async def _main(cfg: AgentConfig) -> int:
     async with Agent(cfg) as agent:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, agent.stop.set)
-        return await agent.run()
+        code = await agent.run()
+    return agent.exit_code(code)  # after the recording and robot-<i>.json are closed
 
 
 def run_agent(cfg: AgentConfig) -> int:

@@ -1,7 +1,10 @@
 """The ``fleet`` command. ``main(argv) -> int``; logic takes typed config, never parsed args.
 
-Exit codes: 0 success; 1 warnings under ``--strict`` or a failed run; 2 invalid
-input (bad mission, bad arguments), reported in one line without a traceback.
+Exit codes: 0 success; 1 warnings under ``--strict`` or a failed run (``fleet plot``:
+the figures were drawn from a truncated recording); 2 invalid input (bad mission, bad
+arguments, an unusable ``--out`` or run directory, a corrupted file), reported in one
+line without a traceback; 3 the run went on but its recording is incomplete (a full
+disk, an I/O error: ``fleet sim``, and ``fleet agent`` for its own recording).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from runtime import auth, campaign, missionfile, rundir
 from runtime.errors import FleetError
 
 EXIT_OK, EXIT_FAIL, EXIT_INVALID = 0, 1, 2
+EXIT_RECORDING = 3  # the run went on, its recording did not (disk full, I/O error); see runtime.agent
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -149,18 +153,61 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from runtime.sim import simulate
 
     app, mission = missionfile.load(args.mission)
-    run_dir = rundir.new_run_dir(mission.name, args.out)
-    result = simulate(app, mission, run_dir, progress=args.progress)
-    s = result.summary
-    _say(f"{mission.name}: simulated {mission.duration:g} s ({s['ticks']} ticks, {mission.n_robots} robots) "
-         f"in {result.wall_time:.2f} s ({s['realtime_factor']:.0f}x real time)")
-    for line in s.get("headline", []):
-        _say("  " + line)
-    if args.plot:
-        figs = app.plot(run_dir, run_dir / "figures")
-        _say(f"  figures: {len(figs)} in {run_dir / 'figures'}")
-    _say(f"run directory: {run_dir}")
-    return EXIT_OK
+    run_dir = rundir.new_run_dir(mission.name, args.out)  # locked until the end of this command
+    try:
+        rundir.check_free_space(run_dir, mission)
+        try:
+            result = simulate(app, mission, run_dir, progress=args.progress)
+        except Exception as exc:
+            if isinstance(exc, FleetError) or not (isinstance(exc, OSError) or _recording_broken(run_dir)):
+                raise
+            return _recording_failed(run_dir, mission, exc)
+        if _recording_broken(run_dir):
+            return _recording_failed(run_dir, mission, None)
+        s = result.summary
+        _say(f"{mission.name}: simulated {mission.duration:g} s ({s['ticks']} ticks, {mission.n_robots} robots) "
+             f"in {result.wall_time:.2f} s ({s['realtime_factor']:.0f}x real time)")
+        for line in s.get("headline", []):
+            _say("  " + line)
+        if args.plot:
+            figs = app.plot(run_dir, run_dir / "figures")
+            _say(f"  figures: {len(figs)} in {run_dir / 'figures'}")
+        _say(f"run directory: {run_dir}")
+        return EXIT_OK
+    finally:
+        rundir.release_run_dir(run_dir)
+
+
+def _recording_broken(run_dir: Path) -> bool:
+    from runtime.runs import recording_complete
+
+    return not recording_complete(run_dir / "run.mcap")
+
+
+def _recording_failed(run_dir: Path, mission: Any, exc: BaseException | None) -> int:
+    """``fleet sim`` ran to its end but could not record it: one line, exit 3, no summary claiming success."""
+    import shutil
+
+    from runtime.runs import load_run
+
+    mcap = run_dir / "run.mcap"
+    try:
+        last = load_run(run_dir).last_time if mcap.is_file() else None
+    except FleetError:
+        last = None
+    held = "nothing" if last is None else f"t <= {last:.4g} s of {mission.duration:g} s"
+    why = f"{exc.strerror or exc}" if isinstance(exc, OSError) else "its file was not completed"
+    if exc is not None and not isinstance(exc, OSError):
+        why = f"its file was not completed ({type(exc).__name__}: {exc})"
+    try:
+        free = f"{shutil.disk_usage(run_dir).free / 1e6:.1f} MB free now"
+    except OSError:
+        free = "free space unknown"
+    # A summary computed from part of the run must not pass for the run's: it is removed.
+    (run_dir / "summary.json").unlink(missing_ok=True)
+    print(f"fleet sim: error: {mission.name}: the recording failed ({why}; {free}): {mcap} holds {held}; "
+          f"the simulation itself ran to its end", file=sys.stderr, flush=True)
+    return EXIT_RECORDING
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -205,16 +252,33 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def cmd_merge(args: argparse.Namespace) -> int:
     import json
 
-    from runtime.merge import merge
+    from runtime.merge import merge, recordings
 
     run = args.run
     if not (run / "robots").is_dir() or not (run / "mission.yaml").is_file():
         raise FleetError(f"{run}: not a fleet run directory (needs mission.yaml and robots/)")
-    app, mission = missionfile.load(run / "mission.yaml")
-    old = json.loads((run / "summary.json").read_text()) if (run / "summary.json").is_file() else {}
-    summary = {**old, **merge(app, mission, run, events=old.get("fault_events"))}
-    summary.update(app.summarize(mission, run))
-    rundir.write_json(run / "summary.json", summary)
+    with rundir.locked(run):  # never under a run still writing there
+        app, mission = missionfile.load(run / "mission.yaml")
+        old: dict[str, Any] = {}
+        if (run / "summary.json").is_file():
+            try:
+                old = json.loads((run / "summary.json").read_text())
+            except (OSError, ValueError) as exc:
+                raise FleetError(f"{run / 'summary.json'}: unreadable ({exc}); restore it, or delete it to merge "
+                                 f"without its fault events") from None
+            if not isinstance(old, dict):
+                raise FleetError(f"{run / 'summary.json'}: expected a JSON object, got {type(old).__name__}")
+        if not any(recordings(run, i) for i in range(mission.n_robots)):
+            raise FleetError(f"{run / 'robots'}: no robot recordings (robot-<i>.mcap) to merge")
+        rundir.check_free_space(run, mission, field="run directory")
+        # run.mcap is replaced only once the new one is complete; summary.json likewise.
+        summary = {**old, **merge(app, mission, run, events=old.get("fault_events"))}
+        summary.update(app.summarize(mission, run))
+        try:
+            rundir.write_json(run / "summary.json", summary)
+        except OSError as exc:
+            raise FleetError(f"{run / 'summary.json'}: cannot write ({exc.strerror or exc}); "
+                             f"run.mcap is merged, summary.json is the old one") from None
     _say(f"merged {summary['fleet']['robots_recorded']} robots into {run / 'run.mcap'}")
     for line in summary.get("headline", []):
         _say("  " + line)
@@ -260,16 +324,37 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from runtime.app import load_app
+    from runtime.runs import load_run, recording_complete
 
     run = args.run
-    if not (run / "run.mcap").is_file():
+    mcap = run / "run.mcap"
+    if not mcap.is_file():
         raise FleetError(f"{run}: not a run directory (no run.mcap)")
     raw = missionfile.read_yaml(run / "mission.yaml") if (run / "mission.yaml").is_file() else {}
     app = load_app(raw.get("app"))
+    warning = None
+    if not recording_complete(mcap):  # cut short (killed writer, full disk): say how much is there
+        rec = load_run(run)
+        last = rec.last_time
+        if last is None:
+            raise FleetError(f"{mcap}: holds no recorded tick (truncated after {mcap.stat().st_size} bytes); "
+                             f"nothing to plot")
+        duration, step = raw.get("duration"), raw.get("sample_time")
+        whole = (isinstance(duration, int | float) and isinstance(step, int | float)
+                 and last >= float(duration) - 0.5 * float(step))
+        of = f" of {float(duration):g} s" if isinstance(duration, int | float) else ""
+        if not whole:
+            warning = (f"{mcap} is truncated after t = {last:.1f} s{of}: "
+                       f"the figures show the first {last:.1f} s")
     out = args.out or run / "figures"
     figs = app.plot(run, out)
+    if not figs:
+        raise FleetError(f"{mcap}: no figure could be drawn (the recording holds none of their data)")
     for f in figs:
         _say(str(f))
+    if warning is not None:
+        print(f"fleet plot: warning: {warning}", file=sys.stderr, flush=True)
+        return EXIT_FAIL
     return EXIT_OK
 
 

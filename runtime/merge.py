@@ -5,12 +5,19 @@ them by tick, gives each tick's records to the application (which computes the
 fleet-level errors from the whole team's ground truth) and adds the runtime's
 own channel ``/robot/<i>/link``. The same link channel is written by ``fleet
 sim``, so both modes produce the same run directory.
+
+``run.mcap`` is written to a temporary file in the run directory and renamed into
+place only once complete: a merge that fails (a corrupted recording, a full disk)
+leaves the old ``run.mcap`` byte for byte as it was, and says which file was at fault
+(:class:`runtime.errors.FleetError`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from runtime import rundir
 from runtime.app import App, MissionLike
+from runtime.errors import FleetError
 from runtime.faults import merge_link_stats, network_summary
 from runtime.recorder import Recorder
 from runtime.runs import read_messages
@@ -98,8 +107,10 @@ class RobotStream:
     """One robot's tick records in tick order, read lazily; keeps only light statistics."""
 
     def __init__(self, paths: list[Path]) -> None:
-        self._it: Iterator[dict[str, Any]] = (msg for p in paths for _t, _s, msg in read_messages(p))
-        self._next: dict[str, Any] | None = next(self._it, None)
+        self._it: Iterator[tuple[Path, dict[str, Any]]] = ((p, msg) for p in paths for _t, _s, msg in read_messages(p))
+        self.path: Path | None = paths[0] if paths else None
+        """The recording the next record comes from (named by errors)."""
+        self._next: dict[str, Any] | None = self._pull()
         self.ticks = 0
         self.lateness: list[float] = []
         self.ages: dict[int, list[float]] = defaultdict(list)
@@ -111,13 +122,27 @@ class RobotStream:
         self.used: dict[int, int] = defaultdict(int)  # sender -> ticks its estimate was used
         self.fault_parts: list[dict[str, Any]] = []  # link counters of earlier processes (restarts)
 
+    def _pull(self) -> dict[str, Any] | None:
+        got = next(self._it, None)
+        if got is None:
+            return None
+        self.path, msg = got
+        return msg
+
     def at(self, k: int) -> dict[str, Any] | None:
         """The record of tick k, or None; records of earlier ticks (overlaps after a restart) are skipped."""
+        try:
+            return self._at(k)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a record not shaped as written
+            raise FleetError(f"{self.path}: corrupted tick record near tick {k} "
+                             f"({type(exc).__name__}: {exc})") from None
+
+    def _at(self, k: int) -> dict[str, Any] | None:
         while self._next is not None and int(self._next["k"]) < k:
-            self._next = next(self._it, None)
+            self._next = self._pull()
         if self._next is None or int(self._next["k"]) != k:
             return None
-        tk, self._next = self._next, next(self._it, None)
+        tk, self._next = self._next, self._pull()
         self.ticks += 1
         late = tk["lateness"]
         if late is not None and math.isfinite(late):  # null: a tick that passed while stalled
@@ -167,31 +192,42 @@ def merge(app: App, mission: MissionLike, run_dir: Path, events: list[dict[str, 
     if faults is not None:
         pending = [{"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()}
                    for f in faults.faults if f.kind == "clock_offset"] + pending
-    with Recorder(run_dir / "run.mcap", channels) as rec:
-        rec.add_metadata("run", {"mode": "run", "mission": mission.name, "fleet": mission.fleet,
-                                 "seed": str(mission.seed)})
-        for k in range(n_ticks):
-            if all(s.exhausted for s in streams.values()):
-                break
-            t = k * T
-            while pending and pending[0]["t"] <= t + 1e-9:
-                ev = pending.pop(0)
+    target = run_dir / "run.mcap"
+    tmp = rundir.temporary_path(target)
+    try:
+        with Recorder(tmp, channels) as rec:
+            rec.add_metadata("run", {"mode": "run", "mission": mission.name, "fleet": mission.fleet,
+                                     "seed": str(mission.seed)})
+            for k in range(n_ticks):
+                if all(s.exhausted for s in streams.values()):
+                    break
+                t = k * T
+                while pending and pending[0]["t"] <= t + 1e-9:
+                    ev = pending.pop(0)
+                    rec.write(EVENTS_TOPIC, max(0.0, ev["t"]), ev)
+                ticks = [streams[i].at(k) if i in streams else None for i in range(n)]
+                if not any(ticks):
+                    continue
+                records = [tk["record"] if tk else down_record(streams[i].last_record if i in streams else None)
+                           for i, tk in enumerate(ticks)]
+                messages = app.observe(mission, t, records)
+                for topic, msg in messages.items():
+                    rec.write(topic, t, msg)
+                for i, tk in enumerate(ticks):
+                    if tk:
+                        rec.write(link_topic(i), t, link_message(tk))
+                rec.write(TOPOLOGY_TOPIC, t, topology_message(t, list(ticks)))
+            for ev in pending:
                 rec.write(EVENTS_TOPIC, max(0.0, ev["t"]), ev)
-            ticks = [streams[i].at(k) if i in streams else None for i in range(n)]
-            if not any(ticks):
-                continue
-            records = [tk["record"] if tk else down_record(streams[i].last_record if i in streams else None)
-                       for i, tk in enumerate(ticks)]
-            messages = app.observe(mission, t, records)
-            for topic, msg in messages.items():
-                rec.write(topic, t, msg)
-            for i, tk in enumerate(ticks):
-                if tk:
-                    rec.write(link_topic(i), t, link_message(tk))
-            rec.write(TOPOLOGY_TOPIC, t, topology_message(t, list(ticks)))
-        for ev in pending:
-            rec.write(EVENTS_TOPIC, max(0.0, ev["t"]), ev)
-    return runtime_summary(mission, run_dir, streams, n_ticks)
+        if rec.error is not None:
+            raise FleetError(f"cannot write {target}: {rec.error} (the robots' recordings are intact: "
+                             f"fleet merge {run_dir} again once there is room)")
+        summary = runtime_summary(mission, run_dir, streams, n_ticks)  # its faults too before the rename
+        os.replace(tmp, target)
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+    return summary
 
 
 def _pct(values: list[float]) -> dict[str, float] | None:
@@ -202,6 +238,19 @@ def _pct(values: list[float]) -> dict[str, float] | None:
             "mean": float(a.mean())}
 
 
+def read_stats(path: Path) -> dict[str, Any]:
+    """A robot's counters (``robots/robot-<i>.json``); {} if absent; FleetError naming it if unreadable."""
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise FleetError(f"{path}: unreadable robot counters ({exc}); restore or delete the file") from None
+    if not isinstance(data, dict):
+        raise FleetError(f"{path}: expected a JSON object, got {type(data).__name__}; restore or delete the file")
+    return data
+
+
 def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, RobotStream],
                     n_ticks: int) -> dict[str, Any]:
     robots: dict[str, Any] = {}
@@ -209,7 +258,7 @@ def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, Robo
     sent_by = {i: int(s.last.get("sent", 0)) for i, s in streams.items()}
     for i, st in sorted(streams.items()):
         stats_file = run_dir / "robots" / f"robot-{i}.json"
-        stats = json.loads(stats_file.read_text()) if stats_file.is_file() else {}
+        stats = read_stats(stats_file)
         last = st.last
         robots[str(i)] = {
             "ticks": st.ticks, "of": n_ticks,

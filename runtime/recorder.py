@@ -12,6 +12,13 @@ reads up to the last flush (at most ``flush_every`` seconds are lost); only the
 summary and footer that :meth:`Recorder.close` writes are missing. Unchunked files
 carry no message index: readers (Foxglove included) read them front to back.
 
+A failing disk never raises out of the recorder: the first ``OSError`` of a write,
+flush or close (``ENOSPC`` on a full disk, ``EIO``, ...) stops the recording for good,
+and :attr:`Recorder.error` keeps it, :attr:`Recorder.dropped` counts the messages it
+did not record. What was handed to the OS before stays readable like a killed
+writer's file (no footer). Whoever writes decides what a failed recording means;
+the robot's control never depends on it.
+
 NaN and infinities have no JSON encoding; they are recorded as ``null`` (and read
 back as NaN by :mod:`runtime.runs`). Numpy arrays and scalars are accepted anywhere
 in a message.
@@ -32,6 +39,8 @@ from typing import Any
 import numpy as np
 import orjson
 from mcap.writer import CompressionType, IndexType, Writer
+
+from runtime.errors import FleetError
 
 __all__ = ["Recorder", "infer_schema", "to_jsonable"]
 
@@ -160,6 +169,12 @@ class Recorder:
     -----
     Thread-safe: one lock serialises writes. Use as a context manager, or call
     :meth:`close`, to write the summary and footer.
+
+    Write errors of the file (``OSError``) are never raised by :meth:`write`,
+    :meth:`add_metadata`, :meth:`ensure_channel`, :meth:`flush` or :meth:`close`:
+    the first one is kept in :attr:`error`, nothing more is written, and the file
+    keeps everything handed to the OS before it. Only creating the file raises
+    (:class:`runtime.errors.FleetError` naming it).
     """
 
     def __init__(
@@ -173,11 +188,24 @@ class Recorder:
         if not flush_every > 0:
             raise ValueError(f"flush_every must be > 0 s, got {flush_every!r}")
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.flush_every = float(flush_every)
         self._fsync = fsync
         self._lock = threading.Lock()
-        self._file = open(self.path, "wb", buffering=_BUFFER_BYTES)
+        self.error: str | None = None
+        """The first write error (``"<path>: No space left on device"``), or None."""
+        self.dropped = 0
+        """Messages not recorded because of :attr:`error`: those still buffered when it
+        happened (part of them may be in the file) and every one written after it."""
+        self._channel_ids: dict[str, int] = {}
+        self._schema_ids: dict[tuple[str, bytes], int] = {}
+        self._closed = False
+        self._count = 0
+        self._flushed_count = 0
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "wb", buffering=_BUFFER_BYTES)
+        except OSError as exc:
+            raise FleetError(f"{self.path}: cannot create the recording ({exc.strerror or exc})") from None
         self._writer = Writer(
             self._file,
             use_chunking=False,
@@ -185,11 +213,10 @@ class Recorder:
             index_types=IndexType.METADATA | IndexType.ATTACHMENT,
             enable_data_crcs=False,
         )
-        self._writer.start(profile=_PROFILE, library=_LIBRARY)
-        self._channel_ids: dict[str, int] = {}
-        self._schema_ids: dict[tuple[str, bytes], int] = {}
-        self._closed = False
-        self._count = 0
+        try:
+            self._writer.start(profile=_PROFILE, library=_LIBRARY)
+        except OSError as exc:
+            self._fail(exc)
         self._last_flush = time.monotonic()
         for topic, schema in (channels or {}).items():
             self.ensure_channel(topic, schema)
@@ -229,15 +256,28 @@ class Recorder:
             schema = dict(schema) if schema is not None else {"type": "object"}
             name = str(schema.get("title") or topic)
             data = json.dumps(schema, sort_keys=True, separators=(",", ":")).encode()
-            schema_id = self._schema_ids.get((name, data))
-            if schema_id is None:
-                schema_id = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
-                self._schema_ids[(name, data)] = schema_id
-            channel_id = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=schema_id
-            )
+            if self.error is not None:  # the file is dead: the topic is known, nothing written
+                channel_id = len(self._channel_ids) + 1
+                self._channel_ids[topic] = channel_id
+                return channel_id
+            try:
+                schema_id = self._schema_ids.get((name, data))
+                if schema_id is None:
+                    schema_id = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
+                    self._schema_ids[(name, data)] = schema_id
+                channel_id = self._writer.register_channel(
+                    topic=topic, message_encoding="json", schema_id=schema_id
+                )
+            except OSError as exc:
+                self._fail(exc)
+                channel_id = len(self._channel_ids) + 1
             self._channel_ids[topic] = channel_id
             return channel_id
+
+    @property
+    def failed(self) -> bool:
+        """True once a write error stopped the recording (see :attr:`error`)."""
+        return self.error is not None
 
     # -- writing -------------------------------------------------------------------
 
@@ -261,13 +301,21 @@ class Recorder:
         stamp = round(t * 1e9)
         with self._lock:
             self._check_open()
-            self._writer.add_message(
-                channel_id=channel_id,
-                log_time=stamp,
-                data=data,
-                publish_time=stamp,
-                sequence=self._count & 0xFFFFFFFF,
-            )
+            if self.error is not None:
+                self.dropped += 1
+                return
+            try:
+                self._writer.add_message(
+                    channel_id=channel_id,
+                    log_time=stamp,
+                    data=data,
+                    publish_time=stamp,
+                    sequence=self._count & 0xFFFFFFFF,
+                )
+            except OSError as exc:
+                self._count += 1
+                self._fail(exc)
+                return
             self._count += 1
             if time.monotonic() - self._last_flush >= self.flush_every:
                 self._flush_locked()
@@ -276,7 +324,13 @@ class Recorder:
         """Add a named key-value metadata record (values converted to str)."""
         with self._lock:
             self._check_open()
-            self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+            if self.error is not None:
+                return
+            try:
+                self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+            except OSError as exc:
+                self._fail(exc)
+                return
             self._flush_locked()
 
     def flush(self) -> None:
@@ -286,18 +340,26 @@ class Recorder:
                 self._flush_locked()
 
     def close(self) -> None:
-        """Write the summary and footer and close the file. Idempotent."""
+        """Write the summary and footer and close the file. Idempotent; never raises
+        ``OSError`` (a failure is kept in :attr:`error`, the footer is then missing)."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             try:
-                self._writer.finish()
-                self._file.flush()
-                if self._fsync:
-                    os.fsync(self._file.fileno())
+                if self.error is None:
+                    self._writer.finish()
+                    self._file.flush()
+                    if self._fsync:
+                        os.fsync(self._file.fileno())
+            except OSError as exc:
+                self._fail(exc)
             finally:
-                self._file.close()
+                try:
+                    self._file.close()  # after a failure its flush fails again; the fd is closed anyway
+                except OSError as exc:
+                    if self.error is None:
+                        self._fail(exc)
 
     @property
     def closed(self) -> bool:
@@ -321,7 +383,20 @@ class Recorder:
             raise ValueError(f"recorder {self.path} is closed")
 
     def _flush_locked(self) -> None:
-        self._file.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
+        if self.error is not None:
+            return
+        try:
+            self._file.flush()
+            if self._fsync:
+                os.fsync(self._file.fileno())
+        except OSError as exc:
+            self._fail(exc)
+            return
+        self._flushed_count = self._count
         self._last_flush = time.monotonic()
+
+    def _fail(self, exc: OSError) -> None:
+        """Stop recording for good after the first write error (called with the lock held)."""
+        if self.error is None:
+            self.error = f"{self.path}: {exc.strerror or exc}"
+            self.dropped += self._count - self._flushed_count

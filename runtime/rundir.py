@@ -2,30 +2,253 @@
 
 ``runs/<mission>-<UTC time>/`` holds ``mission.yaml`` (the resolved mission),
 ``run.mcap``, ``summary.json``, ``figures/`` and per-robot logs.
+
+Nothing a run writes is lost to another command:
+
+- :func:`new_run_dir` locks the directory (``fcntl.flock`` on its ``.lock`` file,
+  held until the process ends or :func:`release_run_dir`; the OS drops it when the
+  process dies, so a crashed run never blocks the directory) and refuses a
+  directory locked by another process, one that already holds a run (``run.mcap``
+  or ``summary.json``) and one that cannot be written, each in one line naming
+  ``--out`` (:class:`runtime.errors.FleetError`, exit 2).
+- :func:`check_free_space` refuses to start a run whose estimated size
+  (:func:`estimate_run_bytes`) does not fit on the disk.
+- :func:`write_json` and :func:`write_mission` write a temporary file in the same
+  directory and rename it into place: an existing file is replaced only by a
+  complete one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import errno
+import fcntl
 import json
 import math
 import os
+import shutil
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import yaml
 
+from runtime.errors import FleetError
 
-def new_run_dir(name: str, out: str | Path | None = None, root: str | Path = "runs") -> Path:
-    """Create the run directory. ``out`` is used as given; otherwise ``<root>/<name>-<UTC time>``."""
+LOCK_NAME = ".lock"
+FINISHED = ("run.mcap", "summary.json")
+"""Files whose presence means the directory already holds a run."""
+
+RUN_BYTES_PER_ROBOT_TICK = 1600
+"""``run.mcap`` bytes per robot per tick, an upper bound over the bundled missions.
+
+Measured as ``run.mcap`` size / (ticks x robots) of ``fleet sim``: quick 985,
+experiment1 1008, experiment2 982, fleet100 752, experiment1_unicycle 1561 (the
+unicycles record their laser and EKF too); ``fleet run`` writes the same ``run.mcap``
+(quick 1004, experiment1_unicycle 1580)."""
+
+RECORDING_BYTES_PER_ROBOT_TICK = 1400
+"""``robots/robot-<i>.mcap`` bytes per tick under ``fleet run`` (each agent's own
+recording): quick 708, experiment1_unicycle 1320."""
+
+FIXED_BYTES = 4 << 20
+"""Room for what does not grow with the run: mission, summary, logs, figures (0.5 MB
+for experiment1, 1 MB for fleet100)."""
+
+
+# -- the lock -----------------------------------------------------------------------------
+
+
+class RunLock:
+    """An exclusive ``flock`` on a run directory's lock file; :meth:`release` or the
+    process's end drops it. Each instance is its own open file: two locks on one
+    directory conflict even within one process."""
+
+    def __init__(self, path: Path, file: IO[str]) -> None:
+        self.path = path
+        self._file: IO[str] | None = file
+
+    @property
+    def held(self) -> bool:
+        return self._file is not None
+
+    def release(self) -> None:
+        file, self._file = self._file, None
+        if file is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(file.fileno(), fcntl.LOCK_UN)
+            file.close()
+
+    def __enter__(self) -> RunLock:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _why(exc: OSError) -> str:
+    if exc.errno == errno.EROFS:
+        return "read-only file system"
+    if exc.errno == errno.ENOSPC:
+        return "no space left on the device"
+    return exc.strerror or str(exc)
+
+
+def lock_run_dir(path: str | os.PathLike[str], *, field: str = "--out") -> RunLock:
+    """Lock the run directory ``path`` (it must exist) for this process, without waiting.
+
+    Raises
+    ------
+    FleetError
+        Naming ``field``: the directory is locked by another process (its pid is
+        given), or its lock file cannot be written (read-only, not a directory).
+    """
+    path = Path(path)
+    lock_file = path / LOCK_NAME
+    try:
+        file = open(lock_file, "a+")  # noqa: SIM115 (held by the RunLock)
+    except OSError as exc:
+        raise FleetError(f"{field} {path}: cannot write in the run directory ({_why(exc)})") from None
+    try:
+        fcntl.flock(file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        file.seek(0)
+        holder = file.read().strip()
+        file.close()
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            who = f" (pid {holder})" if holder.isdigit() else ""
+            raise FleetError(f"{field} {path}: in use by another fleet process{who}; "
+                             f"choose another {field}") from None
+        raise FleetError(f"{field} {path}: cannot lock the run directory ({_why(exc)})") from None
+    try:
+        file.seek(0)
+        file.truncate()
+        file.write(f"{os.getpid()}\n")
+        file.flush()
+    except OSError as exc:
+        file.close()
+        raise FleetError(f"{field} {path}: cannot write in the run directory ({_why(exc)})") from None
+    return RunLock(path, file)
+
+
+_HELD: dict[Path, RunLock] = {}
+"""Run directories this process locked through :func:`new_run_dir` (kept until the end)."""
+
+
+def _key(path: Path) -> Path:
+    return path.resolve()
+
+
+def holds(path: str | os.PathLike[str]) -> bool:
+    """True if this process holds the lock of ``path`` through :func:`new_run_dir`."""
+    lock = _HELD.get(_key(Path(path)))
+    return lock is not None and lock.held
+
+
+def release_run_dir(path: str | os.PathLike[str]) -> None:
+    """Drop the lock :func:`new_run_dir` took on ``path`` (no-op if not held)."""
+    lock = _HELD.pop(_key(Path(path)), None)
+    if lock is not None:
+        lock.release()
+
+
+@contextlib.contextmanager
+def locked(path: str | os.PathLike[str], *, field: str = "run directory") -> Iterator[Path]:
+    """Hold the lock of an existing run directory for the ``with`` block (``fleet merge``).
+
+    A directory this process already holds (it is running there) is used as it is.
+    """
+    path = Path(path)
+    if holds(path):
+        yield path
+        return
+    with lock_run_dir(path, field=field):
+        yield path
+
+
+def new_run_dir(name: str, out: str | Path | None = None, root: str | Path = "runs",
+                *, field: str = "--out") -> Path:
+    """Create and lock the run directory. ``out`` is used as given; otherwise ``<root>/<name>-<UTC time>``.
+
+    The lock is held until this process ends (or :func:`release_run_dir`). An existing
+    empty directory, or one without a run in it (no ``run.mcap``, no ``summary.json``),
+    is used as it is.
+
+    Raises
+    ------
+    FleetError
+        Naming ``field``: the directory cannot be created or written (read-only, under
+        a file, ...), another process holds it, or it already holds a run.
+    """
     if out is not None:
         path = Path(out)
     else:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
         path = Path(root) / f"{name}-{stamp}"
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FleetError(f"{field} {path}: cannot create the run directory ({_why(exc)})") from None
+    mine = holds(path)
+    lock = _HELD[_key(path)] if mine else lock_run_dir(path, field=field)
+    found = [f for f in FINISHED if (path / f).exists()]
+    if found:
+        if not mine:
+            lock.release()
+        raise FleetError(f"{field} {path}: already holds a run ({', '.join(found)}); "
+                         f"choose another {field} (or delete that directory)")
+    _HELD[_key(path)] = lock
     return path
+
+
+# -- free space ---------------------------------------------------------------------------
+
+
+def estimate_run_bytes(n_robots: int, n_ticks: int, *, robot_recordings: bool = False) -> int:
+    """Bytes a run of ``n_ticks`` ticks of ``n_robots`` robots writes, an upper bound for the
+    bundled missions: ``run.mcap`` plus, under ``fleet run`` (``robot_recordings``), each
+    agent's ``robots/robot-<i>.mcap``, plus :data:`FIXED_BYTES`."""
+    per_tick = RUN_BYTES_PER_ROBOT_TICK + (RECORDING_BYTES_PER_ROBOT_TICK if robot_recordings else 0)
+    return int(n_robots) * int(n_ticks) * per_tick + FIXED_BYTES
+
+
+def mission_ticks(mission: Any) -> int:
+    """Ticks of a mission (``duration`` and ``sample_time`` of a MissionLike), ticks 0..K."""
+    return int(math.floor(mission.duration / mission.sample_time + 1e-9)) + 1
+
+
+def check_free_space(run_dir: str | os.PathLike[str], mission: Any, *, robot_recordings: bool = False,
+                     field: str = "--out") -> int:
+    """Refuse to start a run that would not fit: returns the estimated size [bytes].
+
+    Parameters
+    ----------
+    run_dir : path
+        The (existing) run directory.
+    mission : MissionLike
+        ``n_robots``, ``duration`` and ``sample_time`` are used.
+    robot_recordings : bool
+        True under ``fleet run`` (the agents' own recordings are written too).
+
+    Raises
+    ------
+    FleetError
+        Naming ``field``, when the free space is below :func:`estimate_run_bytes`.
+    """
+    need = estimate_run_bytes(mission.n_robots, mission_ticks(mission), robot_recordings=robot_recordings)
+    try:
+        free = shutil.disk_usage(run_dir).free
+    except OSError as exc:
+        raise FleetError(f"{field} {run_dir}: cannot read the free space ({_why(exc)})") from None
+    if free < need:
+        raise FleetError(f"{field} {run_dir}: {free / 1e6:.1f} MB free, the run needs about "
+                         f"{need / 1e6:.1f} MB; free some space or choose another {field}")
+    return need
+
+
+# -- files --------------------------------------------------------------------------------
 
 
 def _plain(value: Any) -> Any:
@@ -42,15 +265,32 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def write_mission(run_dir: Path, resolved: dict[str, Any]) -> Path:
-    path = run_dir / "mission.yaml"
-    path.write_text(yaml.safe_dump(_plain(resolved), sort_keys=False))
+def temporary_path(path: Path) -> Path:
+    """Where a new version of ``path`` is written before :func:`os.replace` puts it in place:
+    in the same directory (the rename is atomic), one name per process."""
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def write_atomic(path: Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file and a rename: ``path`` is either
+    its old self or complete, never half written. Raises OSError (the temporary is removed)."""
+    tmp = temporary_path(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     return path
+
+
+def write_mission(run_dir: Path, resolved: dict[str, Any]) -> Path:
+    """Write ``mission.yaml`` atomically."""
+    return write_atomic(run_dir / "mission.yaml", yaml.safe_dump(_plain(resolved), sort_keys=False).encode())
 
 
 def write_json(path: Path, data: dict[str, Any]) -> Path:
-    """Write JSON atomically (a crash never leaves half a file)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_plain(data), indent=2, allow_nan=False) + "\n")
-    os.replace(tmp, path)
-    return path
+    """Write JSON atomically (a crash or a full disk never leaves half a file)."""
+    return write_atomic(path, (json.dumps(_plain(data), indent=2, allow_nan=False) + "\n").encode())

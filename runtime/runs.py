@@ -11,6 +11,9 @@ and ``summary.json``. :func:`load_run` returns a :class:`Run` whose
 
 Recordings of killed processes have no summary or footer; they are read
 sequentially up to the last complete record, and :attr:`Run.truncated` says so.
+A file that cannot be decoded (flipped bytes, not an MCAP file, unreadable) raises
+:class:`runtime.errors.FleetError` naming the file and the byte offset, never the
+reader's own exception.
 """
 
 from __future__ import annotations
@@ -39,20 +42,30 @@ SUMMARY_NAME = "summary.json"
 _ROBOT_STATE = re.compile(r"^/robot/(\d+)/state$")
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 class _Exact:
     """A binary file whose reads return exactly what was asked or raise EndOfFile.
 
     mcap's stream reader trusts short reads, so a record cut by a crash would be
-    decoded from partial bytes; this turns the cut into a clean end of data.
+    decoded from partial bytes; this turns the cut into a clean end of data. A read
+    longer than what is left (a cut record, or a corrupted length) is refused before
+    anything is allocated for it.
     """
 
-    def __init__(self, raw: IO[bytes]) -> None:
+    def __init__(self, raw: IO[bytes], size: int) -> None:
         self._raw = raw
+        self._size = size
+        self.offset = 0
 
     def read(self, size: int = -1) -> bytes:
+        if size is not None and size >= 0 and self.offset + size > self._size:
+            raise EndOfFile()
         data = self._raw.read(size)
         if size is not None and size >= 0 and len(data) < size:
             raise EndOfFile()
+        self.offset += len(data)
         return data
 
 
@@ -63,19 +76,45 @@ class _Scan:
         self.path = path
         self.complete = False
         self.channels: dict[int, Channel] = {}
+        self.size = 0
+        """The file's size [bytes]."""
+        self.end = 0
+        """Bytes read up to the last complete record (``size`` if complete)."""
+        self.messages = 0
+        self.last_log_time: int | None = None
+        """The largest log time of a message [ns], None if there is none."""
 
     def records(self) -> Iterator[Channel | Message]:
-        with open(self.path, "rb", buffering=1 << 20) as raw:
-            reader = StreamReader(_Exact(raw), record_size_limit=1 << 31)  # type: ignore[arg-type]
-            try:
-                for record in reader.records:
-                    if isinstance(record, Message):
-                        yield record
-                    elif isinstance(record, Channel):
-                        self.channels[record.id] = record
-                        yield record
-            except EndOfFile:
-                return
+        try:
+            raw = open(self.path, "rb", buffering=1 << 20)  # noqa: SIM115 (closed below)
+        except OSError as exc:
+            raise FleetError(f"{self.path}: cannot read ({exc.strerror or exc})") from None
+        with raw:
+            self.size = os.fstat(raw.fileno()).st_size
+            exact = _Exact(raw, self.size)
+            reader = StreamReader(exact, record_size_limit=1 << 31)  # type: ignore[arg-type]
+            it = iter(reader.records)
+            while True:
+                try:
+                    record = next(it)
+                except StopIteration:
+                    break
+                except EndOfFile:
+                    return
+                except FleetError:
+                    raise
+                except Exception as exc:  # flipped bytes: mcap, struct, unicode, memory errors alike
+                    raise FleetError(f"{self.path}: corrupted MCAP data after byte {self.end} of "
+                                     f"{self.size} ({type(exc).__name__}: {exc})") from None
+                self.end = exact.offset
+                if isinstance(record, Message):
+                    self.messages += 1
+                    if self.last_log_time is None or record.log_time > self.last_log_time:
+                        self.last_log_time = record.log_time
+                    yield record
+                elif isinstance(record, Channel):
+                    self.channels[record.id] = record
+                    yield record
             # The reader only stops by itself after the footer and the closing magic.
             self.complete = True
 
@@ -133,6 +172,23 @@ def read_messages(
     path = Path(path)
     for topic, log_time, data in _iter_raw(_Scan(path), topics):
         yield topic, log_time / 1e9, _decode(path, topic, log_time, data)
+
+
+def recording_complete(path: str | os.PathLike[str]) -> bool:
+    """True if the MCAP file ends with the closing magic (its writer closed it); cheap.
+
+    False for a file cut short (a killed writer, a full disk) and for a missing file.
+    A complete file may still be corrupted inside: reading it tells.
+    """
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() < 2 * len(MCAP_MAGIC):
+                return False
+            f.seek(-len(MCAP_MAGIC), os.SEEK_END)
+            return f.read() == MCAP_MAGIC
+    except OSError:
+        return False
 
 
 def _flatten(message: Mapping[str, Any], prefix: str, out: dict[str, Any]) -> None:
@@ -242,6 +298,7 @@ class Run:
         self._raw: dict[str, list[tuple[int, bytes]]] | None = None
         self._decoded: dict[str, list[tuple[float, dict[str, Any]]]] = {}
         self._truncated = False
+        self._last_time: float | None = None
         self._channels: dict[str, dict[str, np.ndarray]] = {}
 
     def __repr__(self) -> str:
@@ -263,6 +320,7 @@ class Run:
                 if c.message_encoding == "json"
             }
             self._truncated = not scan.complete
+            self._last_time = None if scan.last_log_time is None else scan.last_log_time / 1e9
         return self._raw
 
     @property
@@ -275,6 +333,12 @@ class Run:
         """True if the recording has no footer (its writer was killed)."""
         self._load()
         return self._truncated
+
+    @property
+    def last_time(self) -> float | None:
+        """The latest log time of any message [s]; None if the recording holds no message."""
+        self._load()
+        return self._last_time
 
     def message_count(self, topic: str) -> int:
         """Number of messages recorded on ``topic`` (0 if unknown)."""
