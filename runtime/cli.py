@@ -170,7 +170,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         for line in s.get("headline", []):
             _say("  " + line)
         if args.plot:
-            figs = app.plot(run_dir, run_dir / "figures")
+            figs = _plot(app, run_dir, run_dir / "figures", "figures directory")
             _say(f"  figures: {len(figs)} in {run_dir / 'figures'}")
         _say(f"run directory: {run_dir}")
         return EXIT_OK
@@ -196,9 +196,15 @@ def _recording_failed(run_dir: Path, mission: Any, exc: BaseException | None) ->
     except FleetError:
         last = None
     held = "nothing" if last is None else f"t <= {last:.4g} s of {mission.duration:g} s"
-    why = f"{exc.strerror or exc}" if isinstance(exc, OSError) else "its file was not completed"
-    if exc is not None and not isinstance(exc, OSError):
-        why = f"its file was not completed ({type(exc).__name__}: {exc})"
+    from runtime.recorder import failure
+
+    why = failure(mcap)
+    if why is not None:
+        why = why.removeprefix(f"{mcap}: ")
+    elif isinstance(exc, OSError):
+        why = f"{exc.filename or run_dir}: {exc.strerror or exc}"
+    else:
+        why = "its file was not completed" + (f" ({type(exc).__name__}: {exc})" if exc is not None else "")
     try:
         free = f"{shutil.disk_usage(run_dir).free / 1e6:.1f} MB free now"
     except OSError:
@@ -322,6 +328,13 @@ def cmd_router(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _plot(app: Any, run: Path, out: Path, field: str) -> list[Path]:
+    try:
+        return list(app.plot(run, out))
+    except OSError as exc:
+        raise FleetError(f"{field} {out}: cannot write the figures ({exc.strerror or exc})") from None
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from runtime.app import load_app
     from runtime.runs import load_run, recording_complete
@@ -347,7 +360,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
             warning = (f"{mcap} is truncated after t = {last:.1f} s{of}: "
                        f"the figures show the first {last:.1f} s")
     out = args.out or run / "figures"
-    figs = app.plot(run, out)
+    figs = _plot(app, run, out, "--out" if args.out else "figures directory")
     if not figs:
         raise FleetError(f"{mcap}: no figure could be drawn (the recording holds none of their data)")
     for f in figs:

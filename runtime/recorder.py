@@ -42,11 +42,20 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from runtime.errors import FleetError
 
-__all__ = ["Recorder", "infer_schema", "to_jsonable"]
+__all__ = ["Recorder", "failure", "infer_schema", "to_jsonable"]
 
 _PROFILE = ""
 _LIBRARY = "fleet-formation runtime.recorder"
 _BUFFER_BYTES = 1 << 16
+
+
+_FAILURES: dict[Path, str] = {}
+
+
+def failure(path: str | os.PathLike[str]) -> str | None:
+    """The error that stopped a recorder of ``path`` in this process (see :attr:`Recorder.error`),
+    or None: for callers that hold only the file, not the recorder (``fleet sim``)."""
+    return _FAILURES.get(Path(path).absolute())
 
 
 def _default(obj: Any) -> Any:
@@ -201,6 +210,7 @@ class Recorder:
         self._closed = False
         self._count = 0
         self._flushed_count = 0
+        _FAILURES.pop(self.path.absolute(), None)  # a new file: an old failure no longer applies
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb", buffering=_BUFFER_BYTES)
@@ -400,3 +410,4 @@ class Recorder:
         if self.error is None:
             self.error = f"{self.path}: {exc.strerror or exc}"
             self.dropped += self._count - self._flushed_count
+            _FAILURES[self.path.absolute()] = self.error

@@ -187,6 +187,8 @@ def new_run_dir(name: str, out: str | Path | None = None, root: str | Path = "ru
     else:
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S.%fZ")
         path = Path(root) / f"{name}-{stamp}"
+    if path.exists() and not path.is_dir():
+        raise FleetError(f"{field} {path}: is a file, not a directory; choose another {field}")
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import math
 import os
@@ -484,3 +486,175 @@ def test_read_messages_filters_topics(run_dir: tuple[Path, dict]) -> None:
     got = list(read_messages(path / "run.mcap", topics=["/fleet/metrics"]))
     assert len(got) == TICKS
     assert {topic for topic, _, _ in got} == {"/fleet/metrics"}
+
+
+# -- a failing disk ------------------------------------------------------------------------
+
+
+class _Disk(io.RawIOBase):
+    """A raw file on a disk with ``room`` bytes left: like the kernel, a write that does not
+    fit writes what fits and the next one fails with ENOSPC."""
+
+    def __init__(self, path: Path, room: int) -> None:
+        self._f = open(path, "wb", buffering=0)  # noqa: SIM115
+        self.room = room
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b) -> int:  # type: ignore[override]
+        data = bytes(b)
+        if self.room <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        part = data[: self.room]
+        self._f.write(part)
+        self.room -= len(part)
+        return len(part)
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._f.seek(offset, whence)
+
+    def fileno(self) -> int:
+        return self._f.fileno()
+
+    def close(self) -> None:
+        self._f.close()
+        super().close()
+
+
+def small_disk(monkeypatch: pytest.MonkeyPatch, room: int) -> None:
+    """Every file the recorder opens from now on lives on a disk with ``room`` bytes left."""
+    import runtime.recorder as recorder_module
+
+    def fake_open(path, mode="r", buffering=-1, **kw):  # noqa: ANN001
+        assert mode == "wb"
+        return io.BufferedWriter(_Disk(Path(path), room), buffer_size=max(buffering, 1))
+
+    monkeypatch.setattr(recorder_module, "open", fake_open, raising=False)
+
+
+def fill(rec: Recorder, count: int) -> None:
+    for k in range(count):
+        rec.write("/robot/0/state", k * 0.1, {"t": k * 0.1, "seq": k, "estimate": np.full(20, 0.5 * k)})
+        if k % 5 == 4:
+            rec.flush()
+
+
+def check_prefix(path: Path, rec: Recorder, total: int) -> int:
+    """The file holds messages 0..m-1 in order, and m + dropped accounts for every message."""
+    got = [m["seq"] for _, _, m in read_messages(path)]
+    assert got == list(range(len(got)))
+    assert 0 < len(got) < total
+    assert rec.dropped > 0
+    assert len(got) + rec.dropped >= total  # nothing silently lost: recorded, or counted as dropped
+    return len(got)
+
+
+def test_a_full_disk_stops_the_recording_without_raising(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """ENOSPC in write, flush and close never raises: the first error is kept, the messages after
+    it are counted, and everything handed to the OS before stays readable."""
+    small_disk(monkeypatch, 6000)
+    path = tmp_path / "run.mcap"
+    rec = Recorder(path, {"/robot/0/state": STATE_SCHEMA})
+    fill(rec, 300)
+    assert rec.error is not None
+    assert "No space left" in rec.error
+    assert str(path) in rec.error
+    first = rec.error
+    rec.add_metadata("late", {"a": "b"})
+    rec.ensure_channel("/late/topic")
+    rec.flush()
+    rec.close()
+    rec.close()
+    assert rec.error == first  # the first error is kept
+    assert path.stat().st_size <= 6000
+    check_prefix(path, rec, 300)
+    assert load_run(tmp_path).truncated  # no footer: read like a killed writer's file
+
+
+def test_a_disk_full_at_close_loses_only_the_footer(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "run.mcap"
+    with Recorder(path, {"/robot/0/state": STATE_SCHEMA}) as probe:
+        fill(probe, 40)
+    size = path.stat().st_size  # messages and footer; the room is enough for every message only
+    small_disk(monkeypatch, size - 200)
+    rec = Recorder(path, {"/robot/0/state": STATE_SCHEMA})
+    fill(rec, 40)
+    rec.flush()
+    assert rec.error is None
+    rec.close()  # the summary and footer do not fit
+    assert rec.error is not None
+    assert "No space left" in rec.error
+    assert [m["seq"] for _, _, m in read_messages(path)] == list(range(40))
+
+
+def test_a_real_full_tmpfs(tmp_path: Path) -> None:
+    """The same on a real 200 KB tmpfs (root only): the kernel's ENOSPC, not a simulated one."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(mnt)],
+                             capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.strip()}")
+    try:
+        path = mnt / "run.mcap"
+        rec = Recorder(path, {"/robot/0/state": STATE_SCHEMA})
+        fill(rec, 2000)  # ~500 KB of messages
+        rec.close()
+        assert rec.error is not None
+        assert "No space left" in rec.error
+        check_prefix(path, rec, 2000)
+    finally:
+        subprocess.run(["umount", str(mnt)], check=True)
+
+
+@pytest.mark.parametrize("errno_", [errno.EIO, errno.EDQUOT])
+def test_any_write_error_is_kept_not_raised(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, errno_: int) -> None:
+    rec = Recorder(tmp_path / "run.mcap", {"/robot/0/state": STATE_SCHEMA})
+    fill(rec, 10)
+    rec.flush()
+
+    def broken(*_a: object) -> None:
+        raise OSError(errno_, os.strerror(errno_))
+
+    monkeypatch.setattr(rec._file, "flush", broken)
+    monkeypatch.setattr(rec._file, "write", broken)
+    fill(rec, 10)
+    rec.close()
+    assert rec.error is not None
+    assert os.strerror(errno_) in rec.error
+    assert [m["seq"] for _, _, m in read_messages(tmp_path / "run.mcap")] == list(range(10))
+
+
+def test_a_recording_that_cannot_be_created_is_one_error_naming_it(tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(FleetError, match="file/run.mcap: cannot create the recording"):
+        Recorder(tmp_path / "file" / "run.mcap")
+
+
+def test_flipped_bytes_anywhere_are_a_fleet_error_or_read(tmp_path: Path) -> None:
+    """A corrupted recording never escapes as the MCAP reader's own exception (UnicodeDecodeError,
+    RecordLengthLimitExceeded, struct errors, ...): a FleetError naming the file, or data."""
+    path = tmp_path / "run.mcap"
+    with Recorder(path, {"/robot/0/state": STATE_SCHEMA}) as rec:
+        fill(rec, 8)
+    data = path.read_bytes()
+    bad = tmp_path / "bad.mcap"
+    errors: list[str] = []
+    for i in range(len(data)):
+        for flip in (0xFF, 0x01):
+            corrupted = bytearray(data)
+            corrupted[i] ^= flip
+            bad.write_bytes(corrupted)
+            try:
+                list(read_messages(bad))
+            except FleetError as exc:
+                errors.append(str(exc))
+    assert all(str(bad) in e for e in errors)
+    kinds = {e.split("(")[-1].split(":")[0] for e in errors}
+    assert {"RecordLengthLimitExceeded", "UnicodeDecodeError"} <= kinds  # the reader's errors were met
