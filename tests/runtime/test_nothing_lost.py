@@ -307,7 +307,7 @@ def read_only_dir(tmp_path: Path):  # noqa: ANN201
     try:
         yield mnt
     finally:
-        subprocess.run(["umount", str(mnt)], check=True)
+        subprocess.run(["umount", "-l", str(mnt)], check=True)  # -l: even if a file is still open
 
 
 @pytest.mark.parametrize("command", ["sim", "run"])

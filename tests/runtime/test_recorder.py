@@ -610,7 +610,7 @@ def test_a_real_full_tmpfs(tmp_path: Path) -> None:
         assert "No space left" in rec.error
         check_prefix(path, rec, 2000)
     finally:
-        subprocess.run(["umount", str(mnt)], check=True)
+        subprocess.run(["umount", "-l", str(mnt)], check=True)  # -l: even if a file is still open
 
 
 @pytest.mark.parametrize("errno_", [errno.EIO, errno.EDQUOT])
