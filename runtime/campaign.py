@@ -607,7 +607,7 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
 
         items = [(c, raw, out_dir / c.label) for c, raw in prepared]
         for _, _, d in items:
-            for stale in ("summary.json", "error.txt"):  # left by an earlier run of this campaign
+            for stale in ("summary.json", "error.txt", "run.mcap"):  # left by an earlier run of this campaign
                 (d / stale).unlink(missing_ok=True)
         if camp.mode == "sim":
             _run_sims(items, camp.source, jobs, done)

@@ -485,3 +485,17 @@ def test_plot_into_a_read_only_figures_directory_is_one_line(good_run: Path, rea
     assert main(["plot", str(good_run), "--out", str(read_only_dir)]) == 2
     assert f"--out {read_only_dir}: cannot write the figures" in one_line(capsys)
 
+
+
+@pytest.mark.processes
+def test_a_run_campaign_runs_again_into_its_own_case_directories(tmp_path: Path) -> None:
+    """A campaign run twice replaces its own cases (it removes their run.mcap and summary.json
+    first): the refusal of an --out that holds a run does not stop it."""
+    from runtime import campaign
+    from tests.runtime.test_campaign import write_campaign
+
+    path = write_campaign(tmp_path, {"name": "again", "mode": "run", "speed": 15, "grid": {"seed": [5]}})
+    for _ in range(2):
+        res = campaign.run_campaign(campaign.CampaignConfig(path, out=tmp_path / "out", progress=False))
+        assert res.exit_code == 0, [o.error for o in res.outcomes]
+    assert recording_complete(tmp_path / "out" / "again" / "seed=5" / "run.mcap")
