@@ -150,6 +150,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    from runtime.recorder import RecordingError
     from runtime.sim import simulate
 
     app, mission = missionfile.load(args.mission)
@@ -158,12 +159,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
         rundir.check_free_space(run_dir, mission)
         try:
             result = simulate(app, mission, run_dir, progress=args.progress)
-        except Exception as exc:
-            if isinstance(exc, FleetError) or not (isinstance(exc, OSError) or _recording_broken(run_dir)):
-                raise
-            return _recording_failed(run_dir, mission, exc)
+        except RecordingError as exc:
+            return _recording_failed(run_dir, mission, exc.error.removeprefix(f"{exc.path}: "))
+        except OSError as exc:  # mission.yaml or summary.json
+            return _recording_failed(run_dir, mission, f"{exc.filename or run_dir}: {exc.strerror or exc}")
         if _recording_broken(run_dir):
-            return _recording_failed(run_dir, mission, None)
+            return _recording_failed(run_dir, mission, "its file was not completed")
         s = result.summary
         _say(f"{mission.name}: simulated {mission.duration:g} s ({s['ticks']} ticks, {mission.n_robots} robots) "
              f"in {result.wall_time:.2f} s ({s['realtime_factor']:.0f}x real time)")
@@ -184,7 +185,7 @@ def _recording_broken(run_dir: Path) -> bool:
     return not recording_complete(run_dir / "run.mcap")
 
 
-def _recording_failed(run_dir: Path, mission: Any, exc: BaseException | None) -> int:
+def _recording_failed(run_dir: Path, mission: Any, why: str) -> int:
     """``fleet sim`` ran to its end but could not record it: one line, exit 3, no summary claiming success."""
     import shutil
 
@@ -196,15 +197,6 @@ def _recording_failed(run_dir: Path, mission: Any, exc: BaseException | None) ->
     except FleetError:
         last = None
     held = "nothing" if last is None else f"t <= {last:.4g} s of {mission.duration:g} s"
-    from runtime.recorder import failure
-
-    why = failure(mcap)
-    if why is not None:
-        why = why.removeprefix(f"{mcap}: ")
-    elif isinstance(exc, OSError):
-        why = f"{exc.filename or run_dir}: {exc.strerror or exc}"
-    else:
-        why = "its file was not completed" + (f" ({type(exc).__name__}: {exc})" if exc is not None else "")
     try:
         free = f"{shutil.disk_usage(run_dir).free / 1e6:.1f} MB free now"
     except OSError:

@@ -42,20 +42,20 @@ from mcap.writer import CompressionType, IndexType, Writer
 
 from runtime.errors import FleetError
 
-__all__ = ["Recorder", "failure", "infer_schema", "to_jsonable"]
+__all__ = ["Recorder", "RecordingError", "infer_schema", "to_jsonable"]
 
 _PROFILE = ""
 _LIBRARY = "fleet-formation runtime.recorder"
 _BUFFER_BYTES = 1 << 16
 
 
-_FAILURES: dict[Path, str] = {}
+class RecordingError(FleetError):
+    """A run went to its end but its recording did not (``path``, the first ``error``,
+    ``dropped`` messages not recorded); raised by whoever decides the run failed."""
 
-
-def failure(path: str | os.PathLike[str]) -> str | None:
-    """The error that stopped a recorder of ``path`` in this process (see :attr:`Recorder.error`),
-    or None: for callers that hold only the file, not the recorder (``fleet sim``)."""
-    return _FAILURES.get(Path(path).absolute())
+    def __init__(self, path: Path, error: str, dropped: int) -> None:
+        self.path, self.error, self.dropped = path, error, dropped
+        super().__init__(f"the recording failed: {error} ({dropped} messages not recorded)")
 
 
 def _default(obj: Any) -> Any:
@@ -210,7 +210,6 @@ class Recorder:
         self._closed = False
         self._count = 0
         self._flushed_count = 0
-        _FAILURES.pop(self.path.absolute(), None)  # a new file: an old failure no longer applies
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb", buffering=_BUFFER_BYTES)
@@ -410,4 +409,4 @@ class Recorder:
         if self.error is None:
             self.error = f"{self.path}: {exc.strerror or exc}"
             self.dropped += self._count - self._flushed_count
-            _FAILURES[self.path.absolute()] = self.error
+

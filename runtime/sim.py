@@ -31,7 +31,7 @@ from runtime.merge import (
     topology_message,
 )
 from runtime.progress import LazyProgress
-from runtime.recorder import Recorder
+from runtime.recorder import Recorder, RecordingError
 from runtime.robotfaults import RobotFaults
 from runtime.transport.memory import MemoryBus
 from runtime.world import TruthBoard
@@ -148,6 +148,8 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     live = [h for h in hosts if h is not None]
     for h in live:
         h.close()
+    if rec.error is not None:  # the simulation ran to its end, its recording did not: no summary
+        raise RecordingError(rec.path, rec.error, rec.dropped)
     wall = time.perf_counter() - t_wall
     summary: dict[str, Any] = {
         "mode": "sim",
