@@ -283,11 +283,6 @@ class Recorder:
             self._channel_ids[topic] = channel_id
             return channel_id
 
-    @property
-    def failed(self) -> bool:
-        """True once a write error stopped the recording (see :attr:`error`)."""
-        return self.error is not None
-
     # -- writing -------------------------------------------------------------------
 
     def write(self, topic: str, t: float, message: Mapping[str, Any]) -> None:

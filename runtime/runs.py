@@ -80,7 +80,6 @@ class _Scan:
         """The file's size [bytes]."""
         self.end = 0
         """Bytes read up to the last complete record (``size`` if complete)."""
-        self.messages = 0
         self.last_log_time: int | None = None
         """The largest log time of a message [ns], None if there is none."""
 
@@ -108,7 +107,6 @@ class _Scan:
                                      f"{self.size} ({type(exc).__name__}: {exc})") from None
                 self.end = exact.offset
                 if isinstance(record, Message):
-                    self.messages += 1
                     if self.last_log_time is None or record.log_time > self.last_log_time:
                         self.last_log_time = record.log_time
                     yield record
