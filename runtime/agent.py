@@ -12,6 +12,12 @@ Everything the robot does is written to its own recording as it goes
 agent leaves everything up to its last tick; the launcher merges them.
 Signals only set an event; shutdown cancels and awaits every task and closes the
 session within a bound, whether or not Zenoh answers.
+
+A recording that fails (a full disk, an I/O error) never stops the robot: the
+failure is logged once, the robot goes on ticking and publishing, the error goes
+into ``robots/robot-<i>.json`` (``recording_error``, ``recording_dropped``) if that
+can still be written, and the agent exits with :data:`EXIT_RECORDING` (3) at its
+end so the launcher knows the recording is incomplete.
 """
 
 from __future__ import annotations
@@ -41,8 +47,10 @@ log = logging.getLogger("fleet.agent")
 AGENT_TICK = "/agent/tick"
 START_REPEAT_S = 0.5
 STATUS_PERIOD_S = 0.25  # progress for the launcher: a few times a second is plenty
+EXIT_RECORDING = 3
+"""Exit code of an agent that ran its ticks but whose recording (or counters file) failed."""
 
-EXIT_OK, EXIT_FAILED, EXIT_DATA, EXIT_LAUNCHER_GONE = 0, 1, 3, 4
+EXIT_OK, EXIT_FAILED, EXIT_DATA, EXIT_LAUNCHER_GONE = 0, 1, EXIT_RECORDING, 4
 """An agent's exit codes: done; failed; its recording failed (the robot went on, data were lost);
 it stopped because its launcher was gone (docs/reliability.md)."""
 
@@ -195,6 +203,8 @@ class Agent:
         self._transport: Any = None
         self._token: Any = None
         self._recorder: Recorder | None = None
+        self.recording_error: str | None = None
+        """The first failure to record (the recorder's, or writing robot-<i>.json), or None."""
         self._tasks: asyncio.TaskGroup | None = None
         self.stop_reason: str | None = None
         self._launcher_watch: Any = None
@@ -427,6 +437,10 @@ class Agent:
                 rec["work"] = [w1 - w0, time.perf_counter() - w1]  # [step+publish, status+record] of this tick
                 self._recorder.write(AGENT_TICK, t, rec)
                 self._recorder.flush()  # a killed agent keeps every tick up to this one
+                if self._recorder.error is not None and self.recording_error is None:
+                    self.recording_error = self._recorder.error  # once; the robot goes on regardless
+                    log.error("robot %d: recording failed at t = %.4g s: %s; the robot goes on, "
+                              "unrecorded", self.robot_id, t, self.recording_error)
             self.ticks_done += 1
             k += 1
         log.info("robot %d: done after %d ticks", self.robot_id, self.ticks_done)
@@ -458,7 +472,28 @@ class Agent:
                            if lat.n else None),
             **(self.host.stats() if hasattr(self, "host") else {}),
         }
-        rundir.write_json(self.cfg.out_dir / "robots" / self._file_name("json"), stats)
+        rec = self._recorder
+        if rec is not None:
+            rec.close()  # first, so that a failure to finish the file is reported here too (idempotent)
+        if rec is not None and rec.error is not None:
+            self.recording_error = self.recording_error or rec.error
+            stats["recording_error"] = rec.error
+            stats["recording_dropped"] = rec.dropped
+        path = self.cfg.out_dir / "robots" / self._file_name("json")
+        try:
+            rundir.write_json(path, stats)
+        except OSError as exc:  # the disk is full or gone: the exit code still tells
+            self.recording_error = self.recording_error or f"{path}: {exc.strerror or exc}"
+            log.error("robot %d: cannot write %s: %s", self.robot_id, path, exc.strerror or exc)
+
+    def exit_code(self, code: int) -> int:
+        """The agent's exit code: ``code`` of :meth:`run`, or :data:`EXIT_RECORDING` if it ran
+        cleanly but did not record everything (call after the ``async with`` block)."""
+        rec = self._recorder
+        if rec is not None and rec.error is not None and self.recording_error is None:
+            self.recording_error = rec.error  # the footer could not be written at close
+            log.error("robot %d: recording failed at close: %s", self.robot_id, rec.error)
+        return EXIT_RECORDING if code == 0 and self.recording_error is not None else code
 
 
 def _watch_parent_pipe(loop: asyncio.AbstractEventLoop, agent: Agent) -> None:
@@ -490,7 +525,8 @@ async def _main(cfg: AgentConfig) -> int:
             loop.add_signal_handler(sig, agent.stop.set)
         if cfg.supervised:
             _watch_parent_pipe(loop, agent)
-        return await agent.run()
+        code = await agent.run()
+    return agent.exit_code(code)  # after the recording and robot-<i>.json are closed
 
 
 def run_agent(cfg: AgentConfig) -> int:

@@ -204,7 +204,8 @@ class Launcher:
         from runtime.transport.zenoh import AliveWatcher, ZenohTransport, declare_alive
 
         m = self.mission
-        run_dir = rundir.new_run_dir(m.name, self.cfg.out)
+        run_dir = rundir.new_run_dir(m.name, self.cfg.out)  # locked for this process (one run per --out)
+        rundir.check_free_space(run_dir, m, robot_recordings=True)
         mission_file = rundir.write_mission(run_dir, m.resolved())
         (run_dir / "logs").mkdir(exist_ok=True)
         t_launch = time.monotonic()
@@ -243,6 +244,7 @@ class Launcher:
                      f"({len(self.local)} local) in {self.timing['all_alive_s']:.2f} s; "
                      f"hub {hub.endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
             started = True
+            self.timing["start_unix_ns"] = start.t0_unix_ns
             code = self._supervise(hub, start, watcher, status)
         finally:
             self._stop_children(hub)
@@ -577,14 +579,23 @@ class Launcher:
                                    "events": self.events, "started": started}
         if started:
             events = sorted(self.fault_events + self.hub_events, key=lambda e: e["t"])
-            summary.update(merge(self.app, self.mission, run_dir, events=events))
             try:
-                summary.update(self.app.summarize(self.mission, run_dir))
-            except Exception as exc:  # a run cut short may not have enough ticks to summarise
-                summary["summary_error"] = f"{type(exc).__name__}: {exc}"
+                summary.update(merge(self.app, self.mission, run_dir, events=events))
+            except (FleetError, OSError) as exc:  # the robots' recordings stay: fleet merge can redo it
+                summary["merge_error"] = str(exc)
+            else:
+                try:
+                    summary.update(self.app.summarize(self.mission, run_dir))
+                except Exception as exc:  # a run cut short may not have enough ticks to summarise
+                    summary["summary_error"] = f"{type(exc).__name__}: {exc}"
         summary["outcome"] = self._outcome(summary, code, started)
         code = summary["outcome"]["exit_code"]
-        rundir.write_json(run_dir / "summary.json", summary)
+        try:
+            rundir.write_json(run_dir / "summary.json", summary)
+        except OSError as exc:
+            summary["outcome"]["problems"].append(f"cannot write summary.json: {exc.strerror or exc}")
+            summary["outcome"].update(status="data lost", exit_code=EXIT_DATA)
+            code = EXIT_DATA
         return RunResult(run_dir, code, summary, self.events)
 
     def _outcome(self, summary: dict[str, Any], code: int, started: bool) -> dict[str, Any]:
@@ -595,6 +606,9 @@ class Launcher:
         data_lost = False
         if not started:
             problems.append("the mission never started")
+        if summary.get("merge_error"):
+            data_lost = True
+            problems.append(f"the run could not be merged: {summary['merge_error']}")
         robots = summary.get("robots", {})
         for i in range(m.n_robots) if started else ():
             r = robots.get(str(i), {})
