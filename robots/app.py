@@ -134,6 +134,11 @@ class FormationApp:
 
         return campaign_plots.plot_campaign(rows, out_dir, sweep)
 
+    def compare_runs(self, run_dir: Path, reference_dir: Path, margin: float | None = None) -> dict[str, Any]:
+        from robots import paired
+
+        return paired.compare_runs(run_dir, reference_dir, margin)
+
     def plot(self, run_dir: Path, out_dir: Path) -> list[Path]:
         from robots import plots
 

@@ -9,8 +9,9 @@ the swept values are categories such as case labels):
   last 10 % of the mission and peak;
 - ``formation_error.png``: ``||sigma_2,d - sigma_2||`` (eq. 5), likewise;
 - ``estimation_error.png``: ``||x~*||``, the stacked estimation error of eq. (10);
-- ``convergence_time.png``: the first time after which all three errors stay below
-  1 cm, and the fraction of runs that got there.
+- ``paired_<error>.png`` (campaigns with references): the integrated squared error in
+  excess of the first reference's (the twin of the same seed), for the cases and for
+  every other reference (e.g. no communication), and the peak excess of the cases.
 
 Rows with a different ``series`` (the overrides other than the sweep and the seed)
 are drawn as separate lines. Figures use matplotlib ``Figure`` objects with the Agg
@@ -152,7 +153,8 @@ def plot_campaign(rows: Sequence[Mapping[str, Any]], out_dir: Path, sweep: str |
     rows:
         One mapping per case with ``status`` (``ok`` | ``failed``), ``sweep_value``,
         ``series`` and the metrics ``<error>.settled_max`` [m], ``<error>.peak`` [m]
-        and ``convergence_time`` [s] (None where undefined).
+        and, with references, ``<reference>.<error>.excess_ise`` [m^2 s] and
+        ``<reference>.<error>.peak_excess`` [m] (None where undefined).
     out_dir:
         Directory for the PNG files (created).
     sweep:
@@ -173,22 +175,64 @@ def plot_campaign(rows: Sequence[Mapping[str, Any]], out_dir: Path, sweep: str |
         fig.suptitle(f"{ERROR_TITLES.get(name, name)}\n{_footer(rows, axis)}", fontsize="medium")
         written.append(_finish(fig, axes, out_dir / f"{name}.png"))
 
-    fig, axes = _figure(2)
-    conv = _groups(rows, "convergence_time", axis)
-    _draw(axes[0], conv, axis)
-    if not conv:
-        axes[0].text(0.5, 0.5, "no run converged", transform=axes[0].transAxes, ha="center",
-                     va="center", color="0.4")
-    axes[0].set_ylabel("time until every error stays < 1 cm [s]")
-    conv_rows = [{**r, "converged": 1.0 if _num(r.get("convergence_time")) is not None else 0.0}
-                 for r in rows]
-    _draw(axes[1], _groups(conv_rows, "converged", axis), axis, spread=False)
-    axes[1].set_yscale("linear")
-    axes[1].set_ylim(-0.05, 1.05)
-    axes[1].set_ylabel("fraction of runs converged")
-    for ax in axes:
-        axis.decorate(ax, xlabel)
-    fig.suptitle(f"convergence time (runs that never converge are left out)\n{_footer(rows, axis)}",
-                 fontsize="medium")
-    written.append(_finish(fig, axes, out_dir / "convergence_time.png"))
+    written += _paired_figures(rows, out_dir, axis, xlabel)
     return written
+
+
+def _references(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[str]]:
+    """(reference names in campaign order, paired error names) from the rows' columns."""
+    refs: list[str] = []
+    errors: list[str] = []
+    suffix = ".excess_ise"
+    for k in (rows[0] if rows else {}):
+        if not k.endswith(suffix):
+            continue
+        ref, _, err = k[: -len(suffix)].partition(".")
+        if ref not in refs:
+            refs.append(ref)
+        if err not in errors:
+            errors.append(err)
+    return refs, errors
+
+
+def _paired_figures(rows: Sequence[Mapping[str, Any]], out_dir: Path, axis: _Axis, xlabel: str) -> list[Path]:
+    refs, errors = _references(rows)
+    if not refs:
+        return []
+    base = refs[0]
+    written = []
+    for err in errors:
+        fig, axes = _figure(2)
+        key = f"{base}.{err}.excess_ise"
+        groups = {f"{s or 'cases'}": g for s, g in _groups(rows, key, axis).items()}
+        # An excess over the first reference minus the excess over another is that
+        # reference's own excess over the first (integrals add): its line, per seed.
+        for ref in refs[1:]:
+            derived = []
+            for r in rows:
+                a, b = _num(r.get(key)), _num(r.get(f"{ref}.{err}.excess_ise"))
+                derived.append({**r, "_ref": None if a is None or b is None else a - b})
+            for s, g in _groups(derived, "_ref", axis).items():
+                groups[f"{ref}" + (f" ({s})" if s else "")] = g
+        _draw(axes[0], groups, axis)
+        axes[0].set_yscale("linear")
+        axes[0].axhline(0.0, color="k", lw=1.0, ls="--", label=f"{base} (0 by definition)")
+        axes[0].set_ylabel(f"integrated squared error in excess of {base} [m² s]")
+        _draw(axes[1], _groups(rows, f"{base}.{err}.peak_excess", axis), axis)
+        axes[1].set_yscale("linear")
+        axes[1].axhline(0.0, color="k", lw=1.0, ls="--")
+        axes[1].set_ylabel(f"peak excess over {base} [m]")
+        for ax in axes:
+            axis.decorate(ax, xlabel)
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.suptitle(f"{ERROR_TITLES.get(err, err)}, paired with {base} of the same seed\n"
+                     f"{_footer(rows, axis)}", fontsize="medium")
+        if handles:
+            axes[-1].legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                            fontsize="small", frameon=False)
+        path = out_dir / f"paired_{err}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path)
+        written.append(path)
+    return written
+

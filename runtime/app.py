@@ -105,6 +105,21 @@ class App(Protocol):
     def plot(self, run_dir: Path, out_dir: Path) -> list[Path]: ...
 
 
+class CampaignApp(Protocol):
+    """Optional methods ``fleet campaign`` uses when an application has them."""
+
+    def plot_campaign(self, rows: list[dict[str, Any]], out_dir: Path, sweep: str | None) -> list[Path]:
+        """Figures of a campaign from its result rows (see ``runtime.campaign.build_rows``)."""
+        ...
+
+    def compare_runs(self, run_dir: Path, reference_dir: Path, margin: float | None = None) -> dict[str, Any]:
+        """Paired metrics of one run against a reference run (metric name -> number or None).
+
+        A run compared with itself must give 0 for every metric; ``margin`` is the
+        campaign's ``margin`` (None: the application's default)."""
+        ...
+
+
 def load_app(name: str | None) -> App:
     """Resolve an application by entry point name or ``module:attr``."""
     name = name or DEFAULT_APP

@@ -13,6 +13,10 @@ A campaign file names a base mission and the overrides that make each case::
     cases:                             # explicit cases (x the grid when both are given)
       - {label: crash, set: {faults: [{at: 30, kind: kill, robot: 2}]}}
     sweep: network.loss                # x axis of the summary and figures
+    references:                        # paired runs of the same seed, built from each case
+      twin: {network.loss: 0.0}        #   the case without its fault
+      no-comm: {network.loss: 1.0}     #   the case without communication
+    margin: 0.01                       # passed to the application's compare_runs
 
 Override paths are dotted paths into the mission mapping with list indices
 (``formation[0].shape.spacing``); missing intermediate mappings are created.
@@ -24,6 +28,11 @@ runs, so a bad override fails at once naming the campaign field
 seeds per sweep value) and, when the application has a ``plot_campaign``
 method, ``figures/``. A failed case is recorded with its error; the others go
 on. Exit codes: 0 every case ran, 1 some failed, 2 invalid campaign.
+
+A reference is a case's own mission with the reference's overrides applied last;
+identical missions run once (a case that already is its own twin is not run again)
+into ``<out>/<name>/references/``. Each case row then gets the application's paired
+metrics (``compare_runs``) against each reference, as ``<reference>.<metric>``.
 """
 
 from __future__ import annotations
@@ -182,6 +191,10 @@ class Campaign:
     cases: tuple[CaseSpec, ...] = ()
     sweep: str | None = None
     """A grid key, ``"case"``, or None when there is nothing to sweep."""
+    references: tuple[CaseSpec, ...] = ()
+    """Named overrides applied on top of each case's mission: its paired references."""
+    margin: float | None = None
+    """Passed to the application's ``compare_runs`` (None: the application's default)."""
 
     @property
     def grid_keys(self) -> tuple[str, ...]:
@@ -251,6 +264,19 @@ def load_campaign(path: str | Path) -> Campaign:
     if not grid and not cases:
         raise MissionError("grid", "a campaign needs a grid, a list of cases, or both")
 
+    references: list[CaseSpec] = []
+    if root.has("references"):
+        refs = schema.Section(root.get("references"), "references")
+        for ref_name in list(refs.raw):
+            rp = schema.join("references", ref_name)
+            if not isinstance(ref_name, str) or not _NAME.match(ref_name):
+                raise schema.fail(rp, "a reference name of letters, digits, '.', '_' or '-'", ref_name)
+            references.append(CaseSpec(ref_name, _overrides(refs.get(ref_name), rp)))
+        refs.done()
+        if not references:
+            raise schema.fail("references", "at least one named reference", {})
+    margin = root.number("margin", lo=0.0) if root.has("margin") else None
+
     keys = [k for k, _ in grid]
     if root.has("sweep"):
         sweep = root.get("sweep")
@@ -262,7 +288,8 @@ def load_campaign(path: str | Path) -> Campaign:
         sweep = next((k for k in keys if k != SEED_KEY), CASE_AXIS if cases else None)
     root.done()
     return Campaign(name=name, source=p, base=base, base_raw=base_raw, mode=mode, speed=speed,
-                    common=common, grid=tuple(grid), cases=tuple(cases), sweep=sweep)
+                    common=common, grid=tuple(grid), cases=tuple(cases), sweep=sweep,
+                    references=tuple(references), margin=margin)
 
 
 def _parse_field(path: Any, fpath: str) -> None:
@@ -424,6 +451,56 @@ def prepare(campaign: Campaign, cases: Sequence[Case] | None = None) -> list[tup
     return out
 
 
+REFERENCES_DIR = "references"
+
+
+def _digest(raw: Mapping[str, Any]) -> str:
+    text = json.dumps(raw, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha1(text.encode()).hexdigest()
+
+
+@dataclass
+class References:
+    """The reference runs of a campaign and which one each case is paired with."""
+
+    runs: list[tuple[Case, dict[str, Any]]]
+    """Reference missions that are not already a case, to run (labels under ``references/``)."""
+    label_of: dict[int, dict[str, str]]
+    """case index -> reference name -> run label (a case's own label when it is its own reference)."""
+
+
+def prepare_references(campaign: Campaign, prepared: Sequence[tuple[Case, dict[str, Any]]]) -> References:
+    """Build, deduplicate and validate every case's reference missions."""
+    from runtime.app import load_app
+
+    by_digest = {_digest(raw): case.label for case, raw in prepared}
+    runs: list[tuple[Case, dict[str, Any]]] = []
+    label_of: dict[int, dict[str, str]] = {}
+    start = max((c.index for c, _ in prepared), default=-1) + 1
+    for case, _raw in prepared:
+        mine = label_of.setdefault(case.index, {})
+        for spec in campaign.references:
+            ref_case = Case(index=start + len(runs), label="", case=spec.label, values=dict(case.values),
+                            overrides=case.overrides + spec.overrides)
+            ref_raw = case_mission(campaign, ref_case)
+            key = _digest(ref_raw)
+            if key not in by_digest:
+                label = f"{REFERENCES_DIR}/{spec.label}-{key[:10]}"
+                try:
+                    app = load_app(_app_name(ref_raw, "app"))
+                    app.load_mission(copy.deepcopy(ref_raw), f"{campaign.source}#{label}")
+                except Exception as exc:
+                    text = str(exc) if isinstance(exc, FleetError) else f"{type(exc).__name__}: {exc}"
+                    ov = _blame(ref_case, getattr(exc, "path", "")) if isinstance(exc, MissionError) else None
+                    raise MissionError(ov.field if ov is not None else schema.join("references", spec.label),
+                                       f"reference of case {case.label}: {text}") from None
+                by_digest[key] = label
+                runs.append((Case(ref_case.index, label, spec.label, dict(case.values), ref_case.overrides),
+                             ref_raw))
+            mine[spec.label] = by_digest[key]
+    return References(runs, label_of)
+
+
 def _app_name(raw: Mapping[str, Any], where: str) -> str | None:
     name = raw.get("app")
     if name is not None and not isinstance(name, str):
@@ -455,6 +532,8 @@ class Outcome:
     error: str = ""
     wall_time: float = 0.0
     summary: dict[str, Any] = field(default_factory=dict)
+    paired: dict[str, Any] = field(default_factory=dict)
+    """``<reference>.<metric>`` -> value: the paired metrics against each reference."""
 
 
 @dataclass
@@ -469,10 +548,12 @@ class CampaignResult:
     wall_time: float
     exit_code: int
     notes: list[str] = field(default_factory=list)
+    references: list[Outcome] = field(default_factory=list)
+    """The reference runs that were not already cases."""
 
     @property
     def failed(self) -> list[Outcome]:
-        return [o for o in self.outcomes if not o.ok]
+        return [o for o in self.outcomes + self.references if not o.ok]
 
 
 def _sim_case(raw: dict[str, Any], source: str, run_dir: str) -> dict[str, Any]:
@@ -555,8 +636,8 @@ def _run_real(item: tuple[Case, dict[str, Any], Path], mission_dir: Path, speed:
 
     case, raw, run_dir = item
     t0 = time.perf_counter()
-    mission_dir.mkdir(parents=True, exist_ok=True)
     mfile = mission_dir / f"{case.label}.yaml"
+    mfile.parent.mkdir(parents=True, exist_ok=True)
     mfile.write_text(yaml.safe_dump(raw, sort_keys=False))
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
@@ -588,12 +669,14 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
     if jobs < 1:
         raise FleetError(f"--jobs: expected an integer >= 1, got {jobs}")
     prepared = prepare(camp)  # everything is validated before anything runs
+    refs = prepare_references(camp, prepared)
     out_dir = Path(cfg.out if cfg.out is not None else "runs") / camp.name
     out_dir.mkdir(parents=True, exist_ok=True)
     echo = cfg.echo if cfg.echo is not None else sys.stderr
 
     outcomes: dict[int, Outcome] = {}
-    with LazyProgress(len(prepared), f"campaign {camp.name}", enabled=cfg.progress, unit="cases") as bar:
+    total = len(prepared) + len(refs.runs)
+    with LazyProgress(total, f"campaign {camp.name}", enabled=cfg.progress, unit="runs") as bar:
         def done(case: Case, res: dict[str, Any]) -> None:
             o = Outcome(case, bool(res["ok"]), str(res.get("error", "")), float(res.get("wall", 0.0)))
             o.summary = _read_summary(out_dir / case.label)
@@ -605,7 +688,7 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
             failed = sum(not x.ok for x in outcomes.values())
             bar.update(len(outcomes), f"{failed} failed" if failed else "")
 
-        items = [(c, raw, out_dir / c.label) for c, raw in prepared]
+        items = [(c, raw, out_dir / c.label) for c, raw in list(prepared) + refs.runs]
         for _, _, d in items:
             for stale in ("summary.json", "error.txt"):  # left by an earlier run of this campaign
                 (d / stale).unlink(missing_ok=True)
@@ -616,9 +699,13 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
                 done(item[0], _run_real(item, out_dir / "missions", camp.speed))
 
     ordered = [outcomes[c.index] for c, _ in prepared]
-    rows, columns = build_rows(camp, ordered)
-    files = write_tables(camp, out_dir, rows, columns)
+    ref_outcomes = [outcomes[c.index] for c, _ in refs.runs]
     notes: list[str] = []
+    paired_failed = False
+    if camp.references:
+        paired_failed = _pair(camp, out_dir, ordered, ref_outcomes, refs, notes, echo)
+    rows, columns = build_rows(camp, ordered)
+    files = write_tables(camp, out_dir, rows, columns, ref_outcomes)
     figures: list[Path] = []
     figures_failed = False
     try:
@@ -633,10 +720,45 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
         figures_failed = True
         notes.append(f"figures failed: {type(exc).__name__}: {exc}")
         print(f"fleet campaign: figures failed: {type(exc).__name__}: {exc}", file=echo, flush=True)
-    failed = any(not o.ok for o in ordered)
+    failed = any(not o.ok for o in ordered + ref_outcomes) or paired_failed
     return CampaignResult(camp, out_dir, ordered, rows, columns, files, figures,
                           time.perf_counter() - t_start, EXIT_FAIL if failed or figures_failed else EXIT_OK,
-                          notes)
+                          notes, ref_outcomes)
+
+
+def _pair(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], ref_outcomes: Sequence[Outcome],
+          refs: References, notes: list[str], echo: TextIO) -> bool:
+    """Fill each outcome's ``paired`` metrics; return True if a comparison could not be made."""
+    from runtime.app import load_app
+
+    compare = getattr(load_app(_app_name(camp.base_raw, "base")), "compare_runs", None)
+    if compare is None:
+        notes.append("the application computes no paired metrics (no compare_runs): references not compared")
+        return True
+    status = {o.case.label: o for o in list(ordered) + list(ref_outcomes)}
+    bad = False
+    for o in ordered:
+        if not o.ok:
+            continue
+        for name, label in refs.label_of[o.case.index].items():
+            ref = status[label]
+            if not ref.ok:
+                o.paired[f"{name}.status"] = "failed"
+                continue
+            try:
+                metrics = compare(out_dir / o.case.label, out_dir / label, camp.margin)
+            except Exception as exc:  # one bad pair must not hide the table
+                bad = True
+                o.paired[f"{name}.status"] = "failed"
+                msg = f"paired metrics of {o.case.label} against {name} failed: {type(exc).__name__}: {exc}"
+                notes.append(msg)
+                print(f"fleet campaign: {msg}", file=echo, flush=True)
+                continue
+            o.paired[f"{name}.status"] = "ok"
+            o.paired[f"{name}.run"] = label
+            for k, v in metrics.items():
+                o.paired[f"{name}.{k}"] = v
+    return bad
 
 
 def _replace_mode(camp: Campaign, mode: str) -> Campaign:
@@ -675,20 +797,15 @@ def summary_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
     """The table's numbers from one run's summary.json.
 
     ``<error>.settled_max`` and ``<error>.peak`` for every entry of ``errors``;
-    ``convergence_time``: the largest ``time_below_1cm`` (None if one never gets there);
     ``input_peak``; and the fault injector's ``network`` counters (0 / None if absent).
     """
     out: dict[str, Any] = {}
     errors = summary.get("errors")
     errors = errors if isinstance(errors, Mapping) else {}
-    times: list[float | None] = []
     for name, stats in errors.items():
         stats = stats if isinstance(stats, Mapping) else {}
         out[f"{name}.settled_max"] = _num(stats.get("settled_max"))
         out[f"{name}.peak"] = _num(stats.get("peak"))
-        times.append(_num(stats.get("time_below_1cm")))
-    reached = [t for t in times if t is not None]
-    out["convergence_time"] = max(reached) if reached and len(reached) == len(times) else None
     inputs = summary.get("inputs")
     out["input_peak"] = _num(inputs.get("peak")) if isinstance(inputs, Mapping) else None
     net = summary.get("network")
@@ -717,7 +834,8 @@ def build_rows(camp: Campaign, outcomes: Sequence[Outcome]) -> tuple[list[dict[s
     """One row per case and the table's column order.
 
     A row holds ``label``, ``case`` (with explicit cases), one column per grid key,
-    ``status`` (ok | failed), the metrics of :func:`summary_metrics`, ``wall_time_s``
+    ``status`` (ok | failed), the metrics of :func:`summary_metrics` and the paired
+    metrics against each reference (``<reference>.<metric>``), ``wall_time_s``
     and ``error``; plus ``series`` (the non-seed overrides other than the sweep, which
     the summary and figures keep apart) and ``sweep_value`` (not in the CSV).
     """
@@ -725,6 +843,7 @@ def build_rows(camp: Campaign, outcomes: Sequence[Outcome]) -> tuple[list[dict[s
     per: list[dict[str, Any]] = []
     for o in outcomes:
         m = summary_metrics(o.summary) if o.summary else {}
+        m.update(o.paired)
         per.append(m)
         for k in m:
             if k not in metric_cols:
@@ -773,11 +892,12 @@ def _md_cell(value: Any) -> str:
 
 def _metric_columns(columns: Sequence[str]) -> list[str]:
     start = columns.index("status") + 1
-    return [c for c in columns[start:] if c not in ("wall_time_s", "error")]
+    return [c for c in columns[start:] if c not in ("wall_time_s", "error")
+            and not c.endswith((".status", ".run"))]
 
 
 def write_tables(camp: Campaign, out_dir: Path, rows: Sequence[Mapping[str, Any]],
-                 columns: Sequence[str]) -> list[Path]:
+                 columns: Sequence[str], references: Sequence[Outcome] = ()) -> list[Path]:
     """Write results.csv, results.md and summary.md; return their paths."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -795,7 +915,11 @@ def write_tables(camp: Campaign, out_dir: Path, rows: Sequence[Mapping[str, Any]
              "| " + " | ".join(md_cols) + " |", "|" + "---|" * len(md_cols)]
     for r in rows:
         lines.append("| " + " | ".join(_md_cell(r.get(c)) for c in md_cols) + " |")
+    if references:
+        lines += ["", "## Reference runs", "", "| run | reference | status |", "|---|---|---|"]
+        lines += [f"| {o.case.label} | {o.case.case} | {'ok' if o.ok else 'failed'} |" for o in references]
     failures = [r for r in rows if r["status"] != "ok"]
+    failures += [{"label": o.case.label, "error": o.error} for o in references if not o.ok]
     if failures:
         lines += ["", "## Failed cases", ""]
         lines += [f"- `{r['label']}`: {r['error']}" for r in failures]
@@ -849,19 +973,13 @@ def summary_markdown(camp: Campaign, rows: Sequence[Mapping[str, Any]], metrics:
     lines = [f"# Campaign {camp.name}: summary over seeds", "",
              f"Sweep `{axis}`" + (f"; seeds {', '.join(seeds)}" if seeds else "") +
              f"; {len(rows)} cases. Each cell: mean [min, max] over the runs that finished, or "
-             "the value when they all agree (convergence time: over the runs that converged; "
-             "`conv.` counts them).", ""]
+             "the value when they all agree (over the runs where it is defined).", ""]
     show_series = any(g["series"] for g in groups)
-    cols = (["series"] if show_series else []) + [axis, "ok/runs"]
-    if "convergence_time" in metrics:
-        cols.append("conv.")
-    cols += list(metrics)
+    cols = (["series"] if show_series else []) + [axis, "ok/runs"] + list(metrics)
     lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for g in groups:
         cells = ([g["series"]] if show_series else []) + [
             _md_cell(g["sweep_value"]) if camp.sweep else "all", f"{g['ok']}/{g['runs']}"]
-        if "convergence_time" in metrics:
-            cells.append(f"{g['stats']['convergence_time'][3]}/{g['ok']}")
         for m in metrics:
             mean, lo, hi, n = g["stats"][m]
             if n == 0:

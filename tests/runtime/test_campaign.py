@@ -11,6 +11,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 from hypothesis import given, settings
@@ -357,11 +358,10 @@ def test_summary_metrics_reads_the_network_section_defensively() -> None:
         "duplicated": 0, "delayed": 5, "configured_loss": 0.3, "measured_loss": 0.3}))
     assert m["formation_error.settled_max"] == 0.02
     assert m["estimation_error.peak"] == 3.0
-    assert m["convergence_time"] == 9.0
+    assert "convergence_time" not in m  # the time to stay below 1 cm is not a headline
     assert m["input_peak"] == 0.4
     assert (m["net.offered"], m["net.dropped"], m["net.measured_loss"]) == (100, 30, 0.3)
     m = campaign.summary_metrics(_summary(0.01, [3.0, None, 6.0]))
-    assert m["convergence_time"] is None  # one error never settles below 1 cm
     assert (m["net.offered"], m["net.dropped"], m["net.measured_loss"]) == (0, 0, None)
     m = campaign.summary_metrics(_summary(0.01, [1.0, 2.0, 3.0], {"offered": None, "dropped": None}))
     assert (m["net.offered"], m["net.dropped"]) == (0, 0)
@@ -369,15 +369,15 @@ def test_summary_metrics_reads_the_network_section_defensively() -> None:
 
 def test_aggregate_over_seeds_skips_failed_runs_and_undefined_values() -> None:
     rows = [
-        {"series": "", "sweep_value": 0.1, "status": "ok", "x": 1.0, "convergence_time": 10.0},
-        {"series": "", "sweep_value": 0.1, "status": "ok", "x": 3.0, "convergence_time": None},
-        {"series": "", "sweep_value": 0.1, "status": "failed", "x": None, "convergence_time": None},
-        {"series": "", "sweep_value": 0.2, "status": "ok", "x": 5.0, "convergence_time": 20.0},
+        {"series": "", "sweep_value": 0.1, "status": "ok", "x": 1.0, "return_time": 10.0},
+        {"series": "", "sweep_value": 0.1, "status": "ok", "x": 3.0, "return_time": None},
+        {"series": "", "sweep_value": 0.1, "status": "failed", "x": None, "return_time": None},
+        {"series": "", "sweep_value": 0.2, "status": "ok", "x": 5.0, "return_time": 20.0},
     ]
-    g = campaign.aggregate(rows, ["x", "convergence_time"])
+    g = campaign.aggregate(rows, ["x", "return_time"])
     assert [(x["sweep_value"], x["runs"], x["ok"]) for x in g] == [(0.1, 3, 2), (0.2, 1, 1)]
     assert g[0]["stats"]["x"] == (2.0, 1.0, 3.0, 2)
-    assert g[0]["stats"]["convergence_time"] == (10.0, 10.0, 10.0, 1)
+    assert g[0]["stats"]["return_time"] == (10.0, 10.0, 10.0, 1)
 
 
 # -- real campaigns ----------------------------------------------------------------------
@@ -414,11 +414,7 @@ def test_small_campaign_writes_runs_tables_and_figures(tmp_path: Path, fleet: An
         for name, stats in s["errors"].items():
             assert float(r[f"{name}.settled_max"]) == stats["settled_max"]
             assert float(r[f"{name}.peak"]) == stats["peak"]
-        times = [stats["time_below_1cm"] for stats in s["errors"].values()]
-        if None in times:
-            assert r["convergence_time"] == ""
-        else:
-            assert float(r["convergence_time"]) == max(times)
+        assert "convergence_time" not in r
         assert float(r["input_peak"]) == s["inputs"]["peak"]
         net = s.get("network") or {}
         assert int(r["net.offered"]) == int(net.get("offered") or 0)
@@ -427,7 +423,6 @@ def test_small_campaign_writes_runs_tables_and_figures(tmp_path: Path, fleet: An
     est = [float(r["estimation_error.settled_max"]) for r in rows]
     assert est[0] == est[1]
     assert est[2] != est[3]
-    assert rows[0]["convergence_time"] != ""
 
     md = (root / "results.md").read_text()
     assert len(table_rows(md)) == 4
@@ -441,8 +436,7 @@ def test_small_campaign_writes_runs_tables_and_figures(tmp_path: Path, fleet: An
     assert summary[1][col] == f"{(lo + hi) / 2:.4g} [{lo:.4g}, {hi:.4g}]"
     assert summary[0][col] == f"{est[0]:.4g}"
     figs = sorted(p.name for p in (root / "figures").glob("*.png"))
-    assert figs == ["centroid_error.png", "convergence_time.png", "estimation_error.png",
-                    "formation_error.png"]
+    assert figs == ["centroid_error.png", "estimation_error.png", "formation_error.png"]
     assert all((root / "figures" / f).stat().st_size > 10_000 for f in figs)
 
 
@@ -487,3 +481,112 @@ def test_run_mode_runs_real_processes(tmp_path: Path, capsys: pytest.CaptureFixt
     assert yaml.safe_load((tmp_path / "out" / "real" / "missions" / "seed=5.yaml").read_text())["seed"] == 5
     row = read_csv(tmp_path / "out" / "real" / "results.csv")[0]
     assert float(row["formation_error.settled_max"]) == s["errors"]["formation_error"]["settled_max"]
+
+
+# -- paired metrics against references ------------------------------------------------
+
+
+def test_paired_metrics_of_a_series_against_itself_are_exactly_zero() -> None:
+    from robots.paired import paired_metrics
+
+    t = np.arange(200) * 0.3
+    y = np.abs(np.sin(t)) + 0.3 * np.exp(-t / 7.0)
+    assert paired_metrics(t, y, t, y, 0.0) == {"excess_ise": 0.0, "peak_excess": 0.0, "return_time": 0.0}
+
+
+def test_paired_metrics_measure_excess_peak_and_return() -> None:
+    from robots.paired import paired_metrics
+
+    t = np.arange(11) * 0.5                       # 0 .. 5 s
+    ref = np.full(11, 0.1)
+    y = ref.copy()
+    y[2:5] = [0.3, 0.5, 0.2]                       # out of the 5 cm margin from 1.0 s to 2.0 s
+    m = paired_metrics(t, y, t, ref, 0.05)
+    assert m["excess_ise"] == pytest.approx(0.5 * ((0.09 - 0.01) + (0.25 - 0.01) + (0.04 - 0.01)))
+    assert m["peak_excess"] == pytest.approx(0.4)
+    assert m["return_time"] == pytest.approx(1.5)  # back within the margin at 2.5 s
+    y[-1] = 0.2                                     # not back by the end
+    assert paired_metrics(t, y, t, ref, 0.05)["return_time"] is None
+    better = paired_metrics(t, ref * 0.5, t, ref, 0.05)  # the run does better: negative excess
+    assert better["excess_ise"] < 0
+    assert better["peak_excess"] == pytest.approx(-0.05)
+    # Only the common ticks count: a reference recorded for longer is cut to the run.
+    t2 = np.arange(21) * 0.5
+    assert paired_metrics(t, ref, t2, np.full(21, 0.1), 0.05)["excess_ise"] == 0.0
+    with pytest.raises(ValueError, match="tick"):
+        paired_metrics(t, y, t + 0.1, ref, 0.05)
+
+
+def test_campaign_pairs_each_case_with_its_references(tmp_path: Path, fleet: Any, with_plots: None,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    block = [{"at": 3, "kind": "block", "robot": 1, "duration": 4}]
+    path = write_campaign(tmp_path, {
+        "name": "paired",
+        "grid": {"faults": [[], block], "seed": [1, 2]},
+        "references": {"twin": {"faults": []}, "no-comm": {"network.loss": 1.0}},
+        "margin": 0.02,
+    })
+    out = tmp_path / "out"
+    assert fleet(["campaign", str(path), "--out", str(out), "--jobs", "2", "--no-progress"]) == 0
+    root = out / "paired"
+    rows = read_csv(root / "results.csv")
+    assert len(rows) == 4  # references are not rows
+    # The no-fault cases are their own twins: not run again, and paired with themselves.
+    refs = sorted(p.name for p in (root / "references").iterdir())
+    assert len(refs) == 4, refs
+    assert all(r.startswith("no-comm-") for r in refs), refs
+    for r in rows:
+        assert r["twin.status"] == r["no-comm.status"] == "ok"
+        ref_mission = yaml.safe_load((root / r["no-comm.run"] / "mission.yaml").read_text())
+        assert ref_mission["network"]["loss"] == 1.0
+        assert ref_mission["seed"] == int(r["seed"])
+        twin = yaml.safe_load((root / r["twin.run"] / "mission.yaml").read_text())
+        assert twin["faults"] == []
+        assert twin["seed"] == int(r["seed"])
+        faulted = r["faults"] != "[]"
+        for err in ("centroid_error", "formation_error"):
+            excess = float(r[f"twin.{err}.excess_ise"])
+            if not faulted:
+                assert r["twin.run"] == r["label"]
+                assert excess == 0.0
+                assert float(r[f"twin.{err}.peak_excess"]) == 0.0
+                assert float(r[f"twin.{err}.return_time"]) == 0.0
+            else:
+                assert excess > 0.0  # a blocked robot costs tracking accuracy
+        if faulted:
+            assert float(r["twin.formation_error.peak_excess"]) > 0.02
+    # Each paired value equals the application's comparison of the two run directories.
+    app = FormationApp()
+    r = rows[-1]
+    direct = app.compare_runs(root / r["label"], root / r["no-comm.run"], 0.02)
+    for k, v in direct.items():
+        cell = r[f"no-comm.{k}"]
+        assert (cell == "" and v is None) or float(cell) == v
+    figs = sorted(p.name for p in (root / "figures").glob("paired_*.png"))
+    assert figs == ["paired_centroid_error.png", "paired_formation_error.png"]
+    assert "## Reference runs" in (root / "results.md").read_text()
+
+
+def test_compare_runs_of_a_run_against_itself_is_exactly_zero(tmp_path: Path) -> None:
+    from robots.mission import parse
+    from runtime.sim import simulate
+
+    raw = yaml.safe_load(QUICK.read_text())
+    raw["plant"] = {"model": "single_integrator", "velocity_noise": 0.01}
+    simulate(FormationApp(), parse(raw), tmp_path / "run", progress=False)
+    m = FormationApp().compare_runs(tmp_path / "run", tmp_path / "run")
+    assert len(m) == 6, m
+    assert all(v == 0.0 for v in m.values()), m
+
+
+def test_a_bad_reference_override_names_the_campaign_field(tmp_path: Path, fleet: Any,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_campaign(tmp_path, {"name": "badref", "grid": {"seed": [1]},
+                                     "references": {"no-comm": {"network.loss": 1.5}}})
+    assert fleet(["campaign", str(path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "references.no-comm.network.loss" in err[0]
+    path = write_campaign(tmp_path, {"name": "badref", "grid": {"seed": [1]}, "references": {"a b": {}}})
+    assert fleet(["campaign", str(path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    assert "references.a b" in capsys.readouterr().err
