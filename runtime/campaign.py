@@ -910,7 +910,7 @@ def write_tables(camp: Campaign, out_dir: Path, rows: Sequence[Mapping[str, Any]
     ok = sum(r["status"] == "ok" for r in rows)
     head = (f"campaign `{camp.source}`, base `{_rel(camp.base, Path.cwd())}`, mode {camp.mode}, {len(rows)} cases "
             f"({ok} ok, {len(rows) - ok} failed)")
-    md_cols = [c for c in columns if c != "error"]
+    md_cols = [c for c in columns if c != "error" and not c.endswith(".run")]  # the CSV has them
     lines = [f"# Campaign {camp.name}: results", "", head, "",
              "| " + " | ".join(md_cols) + " |", "|" + "---|" * len(md_cols)]
     for r in rows:

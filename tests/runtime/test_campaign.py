@@ -590,3 +590,33 @@ def test_a_bad_reference_override_names_the_campaign_field(tmp_path: Path, fleet
     path = write_campaign(tmp_path, {"name": "badref", "grid": {"seed": [1]}, "references": {"a b": {}}})
     assert fleet(["campaign", str(path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
     assert "references.a b" in capsys.readouterr().err
+
+
+def test_shipped_unequal_gain_campaign_shows_a_benefit_of_communication(tmp_path: Path) -> None:
+    """configs/campaigns/blocked_unequal.yaml: with k_1c < k_2c and a blocked robot, the
+    links lower the formation error by more than the spread over seeds (docs/faults.md)."""
+    res = campaign.run_campaign(campaign.CampaignConfig(CAMPAIGNS / "blocked_unequal.yaml",
+                                                        out=tmp_path, jobs=2, progress=False))
+    assert res.exit_code == 0, [o.error for o in res.failed]
+    root = tmp_path / "blocked_unequal"
+    rows = read_csv(root / "results.csv")
+    assert {r["seed"] for r in rows} == {"1", "2", "3"}
+
+    def excess(loss: str, ref: str, err: str = "formation_error") -> np.ndarray:
+        return np.array([float(r[f"{ref}.{err}.excess_ise"]) for r in rows if r["network.loss"] == loss])
+
+    # Against no communication the perfect network saves integrated squared formation error
+    # (a negative excess) for every seed, by far more than the seeds differ.
+    benefit = -excess("0.0", "no-comm")
+    assert len(benefit) == 3
+    assert benefit.min() > 0.0
+    assert benefit.mean() > 3.0 * (benefit.max() - benefit.min()), benefit
+    # The faulted fleet sits between its references: worse than the twin, better than alone.
+    assert excess("0.0", "twin").min() > 0.0
+    # The peak formation error: every seed with links below every seed without.
+    linked = [float(r["formation_error.peak"]) for r in rows if r["network.loss"] == "0.0"]
+    alone = [json.loads((root / r["no-comm.run"] / "summary.json").read_text())["errors"]
+             ["formation_error"]["peak"] for r in rows if r["network.loss"] == "0.0"]
+    assert max(linked) < 0.85 * min(alone), (linked, alone)
+    # Losing 90 % of the messages keeps less of the benefit.
+    assert -excess("0.9", "no-comm").mean() < 0.75 * benefit.mean()
