@@ -66,7 +66,7 @@ def report(mission, run, at: float, moving_from: float) -> None:  # type: ignore
     pred = np.linalg.norm(geo[:, ka], axis=1)
     print(f"own-estimate error at t = {t[ka]:g} s (tick {k[ka]}), per robot [m]: "
           + " ".join(f"{v:.4f}" for v in norms))
-    print(f"(1 - T k_o)^k times the initial one [m]:                 " + " ".join(f"{v:.4f}" for v in pred))
+    print("(1 - T k_o)^k times the initial one [m]:                 " + " ".join(f"{v:.4f}" for v in pred))
     print(f"max over robots and ticks of |e_ii - (1 - T k_o)^k e_ii(0)|: {np.abs(e - geo).max():.3g} m")
     m = run.channel("/fleet/metrics")
     tm = m["t"]

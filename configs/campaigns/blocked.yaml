@@ -9,3 +9,6 @@ grid:
   network.loss: [0.0, 0.3, 0.6, 0.9, 1.0]
   gains.observer: [0.6, 2.0]
 sweep: network.loss
+references:                          # paired runs of the same seed
+  twin: {faults: []}                 #   the same mission without the robot fault
+  no-comm: {network.loss: 1.0}       #   and with no communication at all

@@ -16,3 +16,6 @@ cases:
   - {label: burst-0.2, set: {network.burst: {p_gb: 0.05, p_bg: 0.2}}}
   - {label: bernoulli-0.3, set: {network.loss: 0.3}}
   - {label: burst-0.3, set: {network.burst: {p_gb: 0.0857143, p_bg: 0.2}}}
+references:                          # paired runs of the same seed
+  twin: {network: {}}                #   the same mission with a perfect network
+  no-comm: {network: {loss: 1.0}}    #   and with no communication at all

@@ -15,3 +15,6 @@ cases:
     set: {faults: [{at: 30, kind: kill, robot: 2}, {at: 50, kind: restart, robot: 2}]}
   - label: restart-60s
     set: {faults: [{at: 30, kind: kill, robot: 2}, {at: 60, kind: restart, robot: 2}]}
+references:                          # paired runs of the same seed
+  twin: {faults: []}                 #   the same mission without the robot fault
+  no-comm: {network: {loss: 1.0}}    #   and with no communication at all

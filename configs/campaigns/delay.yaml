@@ -10,3 +10,6 @@ grid:
   network.max_age: [0.9, 10.0]
   seed: [1, 2]
 sweep: network.delay.mean
+references:                          # paired runs of the same seed
+  twin: {network: {}}                #   the same mission with a perfect network
+  no-comm: {network: {loss: 1.0}}    #   and with no communication at all
