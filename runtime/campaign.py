@@ -1010,9 +1010,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def cmd_campaign(args: argparse.Namespace) -> int:
     res = run_campaign(CampaignConfig(campaign=args.campaign, out=args.out, jobs=args.jobs,
                                       mode=args.mode, progress=args.progress))
-    n, bad = len(res.outcomes), len(res.failed)
+    n, bad = len(res.outcomes), sum(not o.ok for o in res.outcomes)
     print(f"{res.campaign.name}: {n} cases ({n - bad} ok, {bad} failed) in {res.wall_time:.1f} s",
           flush=True)
+    if res.campaign.references:
+        nr, rbad = len(res.references), sum(not o.ok for o in res.references)
+        print(f"  references: {', '.join(r.label for r in res.campaign.references)}; {nr} further runs "
+              f"({nr - rbad} ok, {rbad} failed)", flush=True)
     for o in res.failed:
         print(f"  failed: {o.case.label}: {o.error}", flush=True)
     for note in res.notes:

@@ -620,3 +620,25 @@ def test_shipped_unequal_gain_campaign_shows_a_benefit_of_communication(tmp_path
     assert max(linked) < 0.85 * min(alone), (linked, alone)
     # Losing 90 % of the messages keeps less of the benefit.
     assert -excess("0.9", "no-comm").mean() < 0.75 * benefit.mean()
+
+
+def test_a_failed_reference_fails_the_campaign_and_leaves_its_cells_empty(
+        tmp_path: Path, fleet: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_campaign(tmp_path, {
+        "name": "badrun", "set": {"app": f"{__name__}:FailingApp"}, "grid": {"seed": [3]},
+        "references": {"twin": {}, "broken": {"seed": 13}},
+    })
+    out = tmp_path / "out"
+    assert fleet(["campaign", str(path), "--out", str(out), "--jobs", "1", "--no-progress"]) == 1
+    stdout = capsys.readouterr().out
+    assert "badrun: 1 cases (1 ok, 0 failed)" in stdout
+    assert "references: twin, broken; 1 further runs (0 ok, 1 failed)" in stdout
+    row = read_csv(out / "badrun" / "results.csv")[0]
+    assert row["status"] == "ok"
+    assert row["twin.status"] == "ok"
+    assert float(row["twin.formation_error.excess_ise"]) == 0.0  # its own twin
+    assert row["broken.status"] == "failed"
+    assert row.get("broken.formation_error.excess_ise", "") == ""
+    md = (out / "badrun" / "results.md").read_text()
+    assert "## Failed cases" in md
+    assert "refused seed 13" in md
