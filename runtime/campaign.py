@@ -454,9 +454,24 @@ def prepare(campaign: Campaign, cases: Sequence[Case] | None = None) -> list[tup
 REFERENCES_DIR = "references"
 
 
-def _digest(raw: Mapping[str, Any]) -> str:
-    text = json.dumps(raw, sort_keys=True, separators=(",", ":"), default=str)
+def _plain(value: Any) -> Any:
+    tolist = getattr(value, "tolist", None)  # numpy arrays and scalars, in full
+    return tolist() if callable(tolist) else str(value)
+
+
+def _digest(resolved: Mapping[str, Any]) -> str:
+    text = json.dumps(resolved, sort_keys=True, separators=(",", ":"), default=_plain)
     return hashlib.sha1(text.encode()).hexdigest()
+
+
+def _resolved_digest(raw: Mapping[str, Any], source: str, apps: dict[str | None, Any]) -> str:
+    """The identity of a mission: its resolved form (every default filled in), so that a
+    reference that only spells out a default (``network: {}``) is the same run as the case."""
+    from runtime.app import load_app
+
+    name = _app_name(raw, "app")
+    app = apps[name] if name in apps else apps.setdefault(name, load_app(name))
+    return _digest(app.load_mission(copy.deepcopy(raw), source).resolved())
 
 
 @dataclass
@@ -471,9 +486,11 @@ class References:
 
 def prepare_references(campaign: Campaign, prepared: Sequence[tuple[Case, dict[str, Any]]]) -> References:
     """Build, deduplicate and validate every case's reference missions."""
-    from runtime.app import load_app
-
-    by_digest = {_digest(raw): case.label for case, raw in prepared}
+    apps: dict[str | None, Any] = {}
+    by_digest: dict[str, str] = {}
+    if campaign.references:
+        for case, raw in prepared:
+            by_digest.setdefault(_resolved_digest(raw, f"{campaign.source}#{case.label}", apps), case.label)
     runs: list[tuple[Case, dict[str, Any]]] = []
     label_of: dict[int, dict[str, str]] = {}
     start = max((c.index for c, _ in prepared), default=-1) + 1
@@ -482,18 +499,16 @@ def prepare_references(campaign: Campaign, prepared: Sequence[tuple[Case, dict[s
         for spec in campaign.references:
             ref_case = Case(index=start + len(runs), label="", case=spec.label, values=dict(case.values),
                             overrides=case.overrides + spec.overrides)
-            ref_raw = case_mission(campaign, ref_case)
-            key = _digest(ref_raw)
+            try:
+                ref_raw = case_mission(campaign, ref_case)
+                key = _resolved_digest(ref_raw, f"{campaign.source}#{spec.label}({case.label})", apps)
+            except Exception as exc:
+                text = str(exc) if isinstance(exc, FleetError) else f"{type(exc).__name__}: {exc}"
+                ov = _blame(ref_case, getattr(exc, "path", "")) if isinstance(exc, MissionError) else None
+                raise MissionError(ov.field if ov is not None else schema.join("references", spec.label),
+                                   f"reference of case {case.label}: {text}") from None
             if key not in by_digest:
                 label = f"{REFERENCES_DIR}/{spec.label}-{key[:10]}"
-                try:
-                    app = load_app(_app_name(ref_raw, "app"))
-                    app.load_mission(copy.deepcopy(ref_raw), f"{campaign.source}#{label}")
-                except Exception as exc:
-                    text = str(exc) if isinstance(exc, FleetError) else f"{type(exc).__name__}: {exc}"
-                    ov = _blame(ref_case, getattr(exc, "path", "")) if isinstance(exc, MissionError) else None
-                    raise MissionError(ov.field if ov is not None else schema.join("references", spec.label),
-                                       f"reference of case {case.label}: {text}") from None
                 by_digest[key] = label
                 runs.append((Case(ref_case.index, label, spec.label, dict(case.values), ref_case.overrides),
                              ref_raw))

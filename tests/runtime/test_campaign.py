@@ -289,17 +289,20 @@ def test_bad_jobs_is_invalid(tmp_path: Path, fleet: Any, capsys: pytest.CaptureF
 # -- the shipped campaigns ------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("name", "count", "sweep"), [
-    ("loss", 50, "network.loss"),
-    ("loss_noisy", 50, "network.loss"),
-    ("delay", 28, "network.delay.mean"),
-    ("burst", 30, "case"),
-    ("switching", 5, "case"),
-    ("crash", 12, "case"),
-    ("blocked", 10, "network.loss"),
-    ("experiment1_unicycle", 6, "case"),
+@pytest.mark.parametrize(("name", "count", "sweep", "references"), [
+    ("loss", 50, "network.loss", 10),          # a twin and a no-comm run per seed
+    ("loss_noisy", 50, "network.loss", 10),
+    ("delay", 28, "network.delay.mean", 4),
+    ("burst", 30, "case", 10),
+    ("switching", 5, "case", 0),
+    ("crash", 12, "case", 15),
+    ("blocked", 10, "network.loss", 10),       # the loss 1.0 cases are their own no-comm
+    ("blocked_unequal", 12, "network.loss", 15),
+    ("blocked_unequal_network", 24, "case", 27),
+    ("regimes_blocked", 36, "case", 72),
+    ("experiment1_unicycle", 6, "case", 0),
 ])
-def test_shipped_campaigns_expand_and_validate(name: str, count: int, sweep: str) -> None:
+def test_shipped_campaigns_expand_and_validate(name: str, count: int, sweep: str, references: int) -> None:
     camp = campaign.load_campaign(CAMPAIGNS / f"{name}.yaml")
     base = "experiment1_unicycle.yaml" if name == "experiment1_unicycle" else "experiment1.yaml"
     assert camp.base == (CONFIGS / base).resolve()
@@ -307,6 +310,13 @@ def test_shipped_campaigns_expand_and_validate(name: str, count: int, sweep: str
     prepared = campaign.prepare(camp)
     assert len(prepared) == count
     assert len({c.label for c, _ in prepared}) == count
+    refs = campaign.prepare_references(camp, prepared)
+    assert len(refs.runs) == references
+    assert len({c.label for c, _ in refs.runs}) == references
+    for case, _ in prepared:  # every case has every reference
+        assert set(refs.label_of[case.index]) == {r.label for r in camp.references}
+    if references:
+        assert [r.label for r in camp.references] == ["twin", "no-comm"]
 
 
 def test_switching_schedules_alternate_at_their_period() -> None:
