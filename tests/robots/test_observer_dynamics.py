@@ -183,3 +183,45 @@ def test_equal_gains_tracking_error_is_driven_by_the_own_estimate_error_only(tmp
         r = xd[k + 1] - xd[k] - T * xdot[k]
         predicted = (1.0 - T * kc) * eps[k] - T * kc * e[k] + r
         assert np.abs(predicted - eps[k + 1]).max() <= 64.0 * EPS * 4.0
+
+
+def _biased_ring(links: bool, ticks: int = 1000) -> tuple[float, float]:
+    """Steady e_00 / d and eps_0 / d [s] for a velocity bias d on robot 0 (pure functions)."""
+    N, n, T, ko = 5, 2, 0.3, 0.6
+    law = ControlLaw("unsaturated", 0.5, 0.5)
+    ref = RefSample(np.array([1.0, 1.0]), np.zeros(n), np.tile([0.3, 0.0], (N - 1, 1)), np.zeros((N - 1, n)))
+    d = 0.01
+    x, xh = np.zeros((N, n)), np.zeros((N, N, n))
+    for _ in range(ticks):
+        new, xn = xh.copy(), x.copy()
+        for i in range(N):
+            u = formation.input_estimate(law, xh[i], ref)
+            nbrs = [xh[(i - 1) % N]] if links else []
+            new[i] = formation.observer_step(xh[i], i, x[i], nbrs, u, ko, T)
+            xn[i] = x[i] + T * u[i] + (T * np.array([d, 0.0]) if i == 0 else 0.0)
+        x, xh = xn, new
+    xd = ref.s1d + formation.j2_pinv_apply(ref.s2d)
+    return (x[0, 0] - xh[0, 0, 0]) / d, (xd[0, 0] - x[0, 0]) / d
+
+
+def test_a_biased_robot_is_pulled_away_from_its_measurement_by_its_neighbours() -> None:
+    """docs/algorithm.md: with a ring, e_ii -> 3.49 s * d instead of d / k_o = 1.67 s * d."""
+    k, ko, N = 0.5, 0.6, 5
+    # The continuous steady state of steps 2-3 for block 0 (robot m hears m - 1).
+    A = np.zeros((N, N))
+    for j in range(N):
+        p = (j - 1) % N
+        if j == 0:
+            A[j, j], A[j, p] = -2 * ko, ko
+        else:
+            A[j, 0] += k
+            A[j, j] += -k - ko
+            A[j, p] += ko
+    e = np.linalg.solve(A, -np.ones(N))
+    e_link, eps_link = _biased_ring(True)
+    e_alone, eps_alone = _biased_ring(False)
+    assert e_link == pytest.approx(e[0], rel=1e-9)
+    assert e_link == pytest.approx(3.4896, abs=1e-4)
+    assert eps_link == pytest.approx(-(e[0] + 1 / k), rel=1e-9)
+    assert e_alone == pytest.approx(1 / ko, rel=1e-9)
+    assert eps_alone == pytest.approx(-(1 / ko + 1 / k), rel=1e-9)
