@@ -177,6 +177,7 @@ class HubProcess:
             self.proc.wait(timeout=5.0)
         except subprocess.TimeoutExpired:
             pass
+        _close_pipes(self.proc)
 
     def restart(self) -> float:
         """Replace the hub by a new process on the same endpoint; returns how long it took [s]."""
@@ -199,6 +200,16 @@ class HubProcess:
             self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             self.kill()
+        _close_pipes(self.proc)
+
+
+def _close_pipes(proc: subprocess.Popen[bytes]) -> None:
+    for f in (proc.stdin, proc.stdout):
+        try:
+            if f is not None:
+                f.close()
+        except OSError:
+            pass
 
 
 if __name__ == "__main__":

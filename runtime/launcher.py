@@ -198,6 +198,8 @@ class Launcher:
         finally:  # only now: a second Ctrl-C while the run directory is written must not cut it short
             for s, h in old.items():
                 signal.signal(s, h)
+            if self.run_dir is not None:
+                rundir.release_run_dir(self.run_dir)
 
     def _run(self) -> RunResult:
         from runtime.hubproc import HUB_LEASE_MS, HubProcess
@@ -205,6 +207,7 @@ class Launcher:
 
         m = self.mission
         run_dir = rundir.new_run_dir(m.name, self.cfg.out)  # locked for this process (one run per --out)
+        self.run_dir = run_dir
         rundir.check_free_space(run_dir, m, robot_recordings=True)
         mission_file = rundir.write_mission(run_dir, m.resolved())
         (run_dir / "logs").mkdir(exist_ok=True)
