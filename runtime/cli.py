@@ -257,7 +257,8 @@ def outcome_line(what: str, outcome: dict[str, Any], code: int) -> str:
     if status == "ok":
         tail = f" ({'; '.join(notes)})" if notes else ""
         return f"{what}: ok{tail}"
-    return f"{what}: {status.upper()} (exit {code}): " + ("; ".join(problems) or "see above")
+    also = f" (also: {'; '.join(notes)})" if notes else ""
+    return f"{what}: {status.upper()} (exit {code}): " + ("; ".join(problems) or "see above") + also
 
 
 def cmd_agent(args: argparse.Namespace) -> int:

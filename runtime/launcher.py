@@ -651,7 +651,8 @@ class Launcher:
         if self.hubproc is not None and self.hubproc.restarts:
             problems.append(f"the hub stopped answering and was replaced {self.hubproc.restarts} time(s)")
         elif self.cfg.router and any(e["kind"] in ("hub_lost", "hub_lost_at_end") for e in self.hub_events):
-            problems.append(f"the router was unreachable for {self.hub_down_s:.1f} s")
+            # Not replaced by us; what it cost the robots shows in their ticks and links above.
+            notes.append(f"the launcher could not reach the router for {self.hub_down_s:.1f} s")
         stalls = [e for e in self.hub_events if e["kind"] == "launcher_stalled"]
         if stalls:
             notes.append(f"the launcher itself did not run {len(stalls)} time(s) (the fleet went on)")

@@ -675,7 +675,8 @@ def test_robots_as_a_full_mesh_of_peers_keep_exchanging_estimates_after_the_rout
         for i in range(3):
             conf = d.home(f"robot-{i}") / "zenoh.json5"
             conf.write_text(json.dumps(peer_config(h.plan, i), indent=2))
-            d.start_agent(i, ["--zenoh-config", str(conf)], connect=False)
+            # Peers of a mesh outlive the router and with it the launcher's liveliness: say so.
+            d.start_agent(i, ["--zenoh-config", str(conf), "--launcher-timeout", "0"], connect=False)
         watch = [launcher, *d.agents.values()]
 
         def k_of(robot: int) -> int:
