@@ -30,8 +30,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from runtime import auth, keys, missionfile, rundir
+from runtime import envelope, keys, missionfile, rundir
 from runtime.app import App, MissionLike, TickOutput
+from runtime.envelope import Reject
 from runtime.errors import FleetError, TransportError
 from runtime.host import RobotHost, resume_state
 from runtime.recorder import Recorder
@@ -76,43 +77,68 @@ class StartMessage:
     mission time k T. Robots sharing a machine then do not all compete for the CPU at
     the same instant; a message still reaches its receiver in time if it arrives within
     ``(1 - stagger) P``.
+
+    ``run`` is the run id the launcher drew; each copy of the start (it is repeated) is
+    stamped with its send time, and an agent accepts one only within
+    :data:`runtime.envelope.CONTROL_WINDOW_S` of its clock (:func:`accept_start`).
     """
 
     t0_unix_ns: int
     speed: float
     stagger: float = 0.0
+    run: int = 0
+    sent_unix_ns: int = 0
+    """When this copy was sent (wall clock, ns); :meth:`encode` stamps the current time."""
+
+    @staticmethod
+    def parse(payload: bytes, fleet: str, key: bytes | None = None, run: int | None = None) -> StartMessage:
+        """The start in ``payload``; with ``run``, only that run's. Raises :class:`runtime.envelope.Reject`."""
+        m = envelope.decode_control(payload, "start", fleet, key, run)
+        t0, sent, speed, stagger = m.get("t0_unix_ns"), m.get("sent_unix_ns"), m.get("speed"), m.get("stagger", 0.0)
+        if any(isinstance(v, bool) or not isinstance(v, int) for v in (t0, sent)) or \
+                any(isinstance(v, bool) or not isinstance(v, int | float) for v in (speed, stagger)) or \
+                not (math.isfinite(speed) and speed > 0) or not 0 <= stagger < 1:
+            raise Reject("malformed", "start fields")
+        return StartMessage(t0, float(speed), float(stagger), m["run"], sent)
 
     @staticmethod
     def decode(payload: bytes, fleet: str, key: bytes | None = None) -> StartMessage | None:
-        body = auth.unseal(key, payload)
-        if body is None:
-            return None
         try:
-            m = msgpack.unpackb(body, raw=False)
-            if not isinstance(m, dict) or m.get("v") != 1 or m.get("fleet") != fleet:
-                return None
-            t0, speed = m["t0_unix_ns"], float(m["speed"])
-            stagger = float(m.get("stagger", 0.0))
-            if not isinstance(t0, int) or not (math.isfinite(speed) and speed > 0) or not 0 <= stagger < 1:
-                return None
-            return StartMessage(t0, speed, stagger)
-        except Exception:
+            return StartMessage.parse(payload, fleet, key)
+        except Reject:
             return None
 
-    def encode(self, fleet: str, key: bytes | None = None) -> bytes:
-        return auth.seal(key, msgpack.packb({"v": 1, "fleet": fleet, "t0_unix_ns": self.t0_unix_ns,
-                                             "speed": self.speed, "stagger": self.stagger}))
+    def encode(self, fleet: str, key: bytes | None = None, sent_unix_ns: int | None = None) -> bytes:
+        sent = time.time_ns() if sent_unix_ns is None else sent_unix_ns
+        return envelope.encode_control("start", fleet, self.run, {
+            "t0_unix_ns": self.t0_unix_ns, "speed": self.speed, "stagger": self.stagger, "sent_unix_ns": sent,
+        }, key)
 
 
-STOP_BODY = b"stop"
+def accept_start(payload: bytes, fleet: str, key: bytes | None, run: int | None, now_ns: int) -> StartMessage:
+    """A start an agent may act on: of run ``run`` (if known) and sent within the window of ``now_ns``."""
+    msg = StartMessage.parse(payload, fleet, key, run)
+    rej = envelope.window_reject(msg.sent_unix_ns, now_ns)
+    if rej is not None:
+        raise rej
+    return msg
 
 
-def stop_payload(key: bytes | None) -> bytes:
-    return auth.seal(key, STOP_BODY)
+def stop_payload(key: bytes | None, fleet: str = "", run: int = 0, sent_unix_ns: int | None = None) -> bytes:
+    sent = time.time_ns() if sent_unix_ns is None else sent_unix_ns
+    return envelope.encode_control("stop", fleet, run, {"sent_unix_ns": sent}, key)
 
 
-def is_stop(payload: bytes, key: bytes | None) -> bool:
-    return auth.unseal(key, payload) == STOP_BODY
+def accept_stop(payload: bytes, fleet: str, key: bytes | None, run: int | None, now_ns: int) -> None:
+    """Return if ``payload`` is a stop for run ``run`` (if known) sent within the window of ``now_ns``;
+    else raise :class:`runtime.envelope.Reject`."""
+    m = envelope.decode_control(payload, "stop", fleet, key, run)
+    sent = m.get("sent_unix_ns")
+    if isinstance(sent, bool) or not isinstance(sent, int):
+        raise Reject("malformed", "sent_unix_ns is not an integer")
+    rej = envelope.window_reject(sent, now_ns)
+    if rej is not None:
+        raise rej
 
 
 class LatenessHistogram:
@@ -172,6 +198,8 @@ class Agent:
         self.stop = asyncio.Event()
         self.stats = TickStats()
         self.start: StartMessage | None = None
+        self.run: int | None = None  # the run id, once known (from the clock reply or the start)
+        self._control_logged: set[tuple[str, str]] = set()
         self.ticks_done = 0
         self.missing_total = 0  # in-neighbour estimates due but not fresh, over all ticks
         self._status_every = 1
@@ -228,6 +256,8 @@ class Agent:
                      self.mission.name, digest[:16])
         self.clock = await asyncio.to_thread(deploy.measure_clock_offset, session, self.mission.fleet,
                                              key=self.cfg.fleet_key, timeout=1.0)
+        if self.clock is not None and self.clock.run is not None:
+            self.run = self.clock.run  # only this run's start and stop are accepted
         if self.clock is not None:
             log.info("robot %d: clock offset to the launcher %+.3f ms (round trip %.3f ms, %d rounds)",
                      self.robot_id, 1e3 * self.clock.offset_s, 1e3 * self.clock.rtt_s, self.clock.rounds)
@@ -305,20 +335,43 @@ class Agent:
             log.error("%s", exc, exc_info=exc)
         return 1 if failures else 0
 
+    def _launcher_now_ns(self) -> int:
+        """Our wall clock read as the launcher's (corrected by the measured offset, if any)."""
+        return time.time_ns() + (int(self.clock.offset_s * 1e9) if self.clock is not None else 0)
+
+    def _control_rejected(self, what: str, rej: Reject) -> None:
+        self.host.inbox.count(rej.reason)
+        if (what, rej.reason) not in self._control_logged:  # counted always, logged once per reason
+            self._control_logged.add((what, rej.reason))
+            log.warning("robot %d: %s message rejected (%s)", self.robot_id, what, rej)
+
     def _stop_requested(self) -> bool:
         """True once the launcher has published a stop (checked at every wait, never blocking)."""
-        if not self.stop.is_set() and any(is_stop(p, self.cfg.fleet_key) for p in self._stop_sub.drain()):
-            log.info("robot %d: stop requested by the launcher", self.robot_id)
-            self.stop.set()
+        if not self.stop.is_set():
+            for p in self._stop_sub.drain():
+                try:
+                    accept_stop(p, self.mission.fleet, self.cfg.fleet_key, self.run, self._launcher_now_ns())
+                except Reject as rej:
+                    self._control_rejected("stop", rej)
+                    continue
+                log.info("robot %d: stop requested by the launcher", self.robot_id)
+                self.stop.set()
+                break
         return self.stop.is_set()
 
     async def _wait_start(self) -> StartMessage | None:
         deadline = time.monotonic() + self.cfg.start_timeout
         while time.monotonic() < deadline and not self._stop_requested():
             for payload in self._start_sub.drain():
-                msg = StartMessage.decode(payload, self.mission.fleet, self.cfg.fleet_key)
-                if msg is not None:
-                    return msg
+                try:
+                    msg = accept_start(payload, self.mission.fleet, self.cfg.fleet_key, self.run,
+                                       self._launcher_now_ns())
+                except Reject as rej:
+                    self._control_rejected("start", rej)
+                    continue
+                self.run = msg.run
+                self.host.bind_run(msg.run)
+                return msg
             await asyncio.sleep(0.02)
         if self.stop.is_set():
             return None
@@ -406,7 +459,7 @@ class Agent:
             return
         lat = self.stats.lateness
         stats = {
-            "robot": self.robot_id, "incarnation": self.incarnation, "ticks": self.ticks_done,
+            "robot": self.robot_id, "incarnation": self.incarnation, "run": self.run, "ticks": self.ticks_done,
             "deadline_misses": self.stats.missed,
             "clock_offset": (None if self.clock is None else
                              {"offset_s": self.clock.offset_s, "rtt_s": self.clock.rtt_s,

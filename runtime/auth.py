@@ -2,11 +2,17 @@
 
 Transport security (TLS, access control: docs/security.md) protects links and the
 router; the fleet key protects the messages themselves, whatever network carries
-them: with a key, every estimate, start and stop message is the message's bytes
-followed by HMAC-SHA256(key, bytes) (32 bytes). A receiver with the key rejects any
-message whose tag does not verify (reject reason ``auth``), so a process that is
-not in the fleet cannot steer it even on an open network. The key comes from a
-file or the ``FLEET_KEY`` environment variable, never from the mission.
+them: with a key, every estimate, start and stop message and every reply of the
+launcher is the message's bytes followed by HMAC-SHA256(key, bytes) (32 bytes). A
+receiver with the key rejects any message whose tag does not verify (reject reason
+``auth``), so a process that is not in the fleet cannot steer it even on an open
+network. The key comes from a file or the ``FLEET_KEY`` environment variable, never
+from the mission.
+
+A tag proves who made the bytes, not when: what binds a message to one run (against
+replays) is inside the bytes, under the tag: the run id the launcher draws with
+:func:`new_run_id`, tick numbers and send times, and the nonce a query carries
+(:func:`new_nonce`) echoed in its reply (docs/protocol.md, section 4a).
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import os
+import secrets
 from pathlib import Path
 
 from runtime.errors import FleetError
@@ -21,6 +28,17 @@ from runtime.errors import FleetError
 TAG_BYTES = 32
 MIN_KEY_BYTES = 16
 ENV_VAR = "FLEET_KEY"
+NONCE_BYTES = 16
+
+
+def new_run_id() -> int:
+    """A fresh random run id, 1 <= run < 2**63."""
+    return secrets.randbits(63) or 1
+
+
+def new_nonce() -> bytes:
+    """A fresh random query nonce (16 bytes)."""
+    return secrets.token_bytes(NONCE_BYTES)
 
 
 def sign(key: bytes, body: bytes) -> bytes:

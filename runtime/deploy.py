@@ -6,11 +6,14 @@ but the package and an endpoint:
 - ``fleet/<fleet>/ctl/mission``: the resolved mission as YAML text with its SHA-256;
   an agent started with ``--fleet F`` instead of ``--mission FILE`` fetches it, checks
   the hash (and the one given with ``--mission-sha256``, if any) and runs it;
-- ``fleet/<fleet>/ctl/clock``: the launcher's wall clock; an agent measures its own
-  clock's offset with several request-reply rounds and keeps the round with the
-  smallest round trip (the offset error is at most half that round trip).
+- ``fleet/<fleet>/ctl/clock``: the launcher's wall clock and the run id; an agent
+  measures its own clock's offset with several request-reply rounds and keeps the
+  round with the smallest round trip (the offset error is at most half that round trip).
 
-Replies are msgpack maps, signed with the fleet key when there is one. The
+Every query carries a fresh random nonce (``{v, nonce}`` in msgpack as its payload);
+the reply is a control message (runtime/envelope.py) of kind ``mission`` or ``clock``
+that echoes the nonce and names the run, signed with the fleet key when there is one,
+so a recorded reply cannot answer a later query (docs/protocol.md, section 6). The
 queryables answer on Zenoh's thread with no blocking work.
 """
 
@@ -23,8 +26,11 @@ from typing import Any
 
 import msgpack
 
-from runtime import auth, keys
+from runtime import auth, envelope, keys
+from runtime.envelope import Reject
 from runtime.errors import FleetError
+
+NONCE_MIN, NONCE_MAX = 16, 64  # bytes a query's nonce may have
 
 
 def mission_key(fleet: str) -> str:
@@ -35,51 +41,84 @@ def clock_key(fleet: str) -> str:
     return keys.ctl_key(fleet, "clock")
 
 
-def _pack(body: dict[str, Any], key: bytes | None) -> bytes:
-    return auth.seal(key, msgpack.packb(body))
+def query_payload(nonce: bytes) -> bytes:
+    """What a querier sends with a ``ctl/mission`` or ``ctl/clock`` query."""
+    return msgpack.packb({"v": envelope.PROTOCOL_VERSION, "nonce": nonce}, use_bin_type=True)
 
 
-def _unpack(payload: bytes, key: bytes | None) -> dict[str, Any] | None:
-    body = auth.unseal(key, payload)
-    if body is None:
+def query_nonce(payload: bytes | None) -> bytes | None:
+    """The nonce of a query's payload, or None if it carries no valid one."""
+    if payload is None:
         return None
     try:
-        m = msgpack.unpackb(body, raw=False)
+        m = msgpack.unpackb(payload, raw=False)
     except Exception:
         return None
-    return m if isinstance(m, dict) and m.get("v") == 1 else None
+    if not isinstance(m, dict) or m.get("v") != envelope.PROTOCOL_VERSION:
+        return None
+    nonce = m.get("nonce")
+    return nonce if isinstance(nonce, bytes) and NONCE_MIN <= len(nonce) <= NONCE_MAX else None
+
+
+def check_reply(payload: bytes, kind: str, fleet: str, nonce: bytes, key: bytes | None = None) -> dict[str, Any]:
+    """A reply's fields if it verifies, is of ``kind`` for ``fleet`` and echoes our ``nonce``
+    (else ``replay``). Raises :class:`runtime.envelope.Reject`."""
+    m = envelope.decode_control(payload, kind, fleet, key)
+    if m.get("nonce") != nonce:
+        raise Reject("replay", "the reply does not echo our query's nonce")
+    return m
+
+
+def _payload_bytes(query: Any) -> bytes | None:
+    p = getattr(query, "payload", None)
+    return None if p is None else (p if isinstance(p, bytes) else p.to_bytes())
 
 
 class MissionServer:
     """The launcher's queryables: the mission text and its clock (keep a reference while serving)."""
 
-    def __init__(self, session: Any, fleet: str, mission_yaml: str, key: bytes | None = None) -> None:
+    def __init__(self, session: Any, fleet: str, mission_yaml: str, key: bytes | None = None,
+                 run: int = 0) -> None:
         from runtime.transport.zenoh import _direct
 
         self.sha256 = hashlib.sha256(mission_yaml.encode()).hexdigest()
-        self._mission = _pack({"v": 1, "fleet": fleet, "sha256": self.sha256, "yaml": mission_yaml}, key)
+        self._yaml = mission_yaml
         self._key = key
+        self.run = run
         self.served = 0
+        self.refused = 0  # queries without a valid nonce: not answered
         self._fleet = fleet
         self._queryables = [
             session.declare_queryable(mission_key(fleet), _direct(self._on_mission)),
             session.declare_queryable(clock_key(fleet), _direct(self._on_clock)),
         ]
 
-    def _on_mission(self, query: Any) -> None:
+    def mission_reply(self, nonce: bytes) -> bytes:
+        return envelope.encode_control("mission", self._fleet, self.run,
+                                       {"nonce": nonce, "sha256": self.sha256, "yaml": self._yaml}, self._key)
+
+    def clock_reply(self, nonce: bytes) -> bytes:
+        return envelope.encode_control("clock", self._fleet, self.run, {"nonce": nonce, "t_ns": time.time_ns()},
+                                       self._key)
+
+    def _answer(self, query: Any, key_expr: str, make: Any) -> bool:
         try:
             with query:
-                query.reply(mission_key(self._fleet), self._mission)
-            self.served += 1
+                nonce = query_nonce(_payload_bytes(query))
+                if nonce is None:
+                    self.refused += 1
+                    return False
+                query.reply(key_expr, make(nonce))
+            return True
         except Exception:  # the querier went away
-            pass
+            return False
+
+    def _on_mission(self, query: Any) -> None:
+        if self._answer(query, mission_key(self._fleet), self.mission_reply):
+            self.served += 1
 
     def _on_clock(self, query: Any) -> None:
-        try:
-            with query:
-                query.reply(clock_key(self._fleet), _pack({"v": 1, "t_ns": time.time_ns()}, self._key))
-        except Exception:
-            pass
+        self._answer(query, clock_key(self._fleet), self.clock_reply)
 
     def close(self) -> None:
         for q in self._queryables:
@@ -90,9 +129,9 @@ class MissionServer:
         self._queryables = []
 
 
-def _get(session: Any, key: str, timeout: float) -> list[bytes]:
+def _get(session: Any, key: str, timeout: float, nonce: bytes) -> list[bytes]:
     out = []
-    for reply in session.get(key, timeout=timeout):
+    for reply in session.get(key, payload=query_payload(nonce), timeout=timeout):
         if reply.ok is not None:
             out.append(reply.ok.payload.to_bytes())
     return out
@@ -104,10 +143,14 @@ def fetch_mission(session: Any, fleet: str, *, sha256: str | None = None, key: b
     deadline = time.monotonic() + timeout
     problem = "no launcher answered"
     while time.monotonic() < deadline:
-        for payload in _get(session, mission_key(fleet), timeout=min(2.0, max(0.1, deadline - time.monotonic()))):
-            m = _unpack(payload, key)
-            if m is None:
-                problem = "a reply did not verify (wrong or missing fleet key?)"
+        nonce = auth.new_nonce()
+        for payload in _get(session, mission_key(fleet), min(2.0, max(0.1, deadline - time.monotonic())), nonce):
+            try:
+                m = check_reply(payload, "mission", fleet, nonce, key)
+            except Reject as rej:
+                problem = {"auth": "a reply did not verify (wrong or missing fleet key?)",
+                           "replay": "a reply did not echo the query's nonce (a replayed reply?)"}.get(
+                    rej.reason, f"a reply was rejected ({rej})")
                 continue
             text = m.get("yaml")
             digest = hashlib.sha256(text.encode()).hexdigest() if isinstance(text, str) else None
@@ -130,25 +173,34 @@ class ClockOffset:
     rtt_s: float
     """Round trip of the best round [s]; the offset is known to within half of it."""
     rounds: int
+    run: int | None = None
+    """The run id the launcher named in the best round's reply."""
+    rejected: int = 0
+    """Replies that did not verify, were not for us, or did not echo the round's nonce."""
 
 
 def measure_clock_offset(session: Any, fleet: str, *, rounds: int = 8, key: bytes | None = None,
                          timeout: float = 2.0) -> ClockOffset | None:
-    """NTP-style estimate over ``rounds`` request-reply exchanges; None if nobody answered."""
-    best: tuple[float, float] | None = None
-    got = 0
+    """NTP-style estimate over ``rounds`` request-reply exchanges; None if no valid reply came."""
+    best: tuple[float, float, int] | None = None
+    got = rejected = 0
     for _ in range(rounds):
+        nonce = auth.new_nonce()
         t1 = time.time_ns()
-        replies = _get(session, clock_key(fleet), timeout)
+        replies = _get(session, clock_key(fleet), timeout, nonce)
         t2 = time.time_ns()
         for payload in replies:
-            m = _unpack(payload, key)
-            if m is None or not isinstance(m.get("t_ns"), int):
+            try:
+                m = check_reply(payload, "clock", fleet, nonce, key)
+                if isinstance(m.get("t_ns"), bool) or not isinstance(m.get("t_ns"), int):
+                    raise Reject("malformed", "t_ns is not an integer")
+            except Reject:
+                rejected += 1
                 continue
             got += 1
             rtt = (t2 - t1) * 1e-9
             offset = (m["t_ns"] - (t1 + t2) / 2) * 1e-9
             if best is None or rtt < best[1]:
-                best = (offset, rtt)
+                best = (offset, rtt, m["run"])
             break
-    return None if best is None else ClockOffset(best[0], best[1], got)
+    return None if best is None else ClockOffset(best[0], best[1], got, best[2], rejected)

@@ -1,20 +1,30 @@
-"""The msgpack envelope every robot publishes each tick (specified in docs/protocol.md).
+"""The msgpack envelope every robot publishes each tick, and the framing of the launcher's
+control messages (both specified in docs/protocol.md).
 
 An envelope is a msgpack map with these keys (all required)::
 
     v      int     protocol version (PROTOCOL_VERSION)
     fleet  str     fleet id; messages of another fleet are rejected
+    run    int     run id: drawn by the launcher for one run; messages of another run are replays
     src    int     sender robot id, 0 <= src < N
     inc    int     incarnation: a random 63-bit id drawn when the sender's process starts
     seq    int     sequence number, +1 per message within an incarnation
-    t      float   mission time [s] the payload refers to (an estimate published at the end
-                   of tick k refers to t_{k+1})
+    k      int     the tick the payload refers to (an estimate published at the end of tick k
+                   refers to tick k+1); receivers select estimates by k, never by t
+    t      float   mission time [s] of tick k as the sender computed it (k T; informational)
     sent   float   mission time [s] at which the sender published it (its tick time)
     shape  [int]   payload shape, e.g. [N, n]
     data   bin     payload, little-endian IEEE-754 float64, C order, prod(shape)*8 bytes
 
-Decoding validates everything before the payload can reach a robot's step;
-failures raise :class:`Reject` with a reason from :data:`REJECT_REASONS`.
+With a fleet key the map is followed by its HMAC-SHA256 tag (runtime/auth.py), so the run
+id and the tick are covered by the tag. Decoding validates everything before the payload can
+reach a robot's step; failures raise :class:`Reject` with a reason from
+:data:`REJECT_REASONS`. What depends on the receiver's state (its run, its tick, what it
+already accepted) is checked by :class:`runtime.inbox.Inbox`.
+
+Control messages (start, stop, the launcher's replies) are msgpack maps with ``v``,
+``kind``, ``fleet`` and ``run``, sealed the same way: :func:`encode_control`,
+:func:`decode_control`, and :func:`window_reject` for their send time.
 """
 
 from __future__ import annotations
@@ -28,9 +38,14 @@ import numpy as np
 
 from runtime import auth
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 
-REJECT_REASONS = ("auth", "malformed", "version", "fleet", "sender", "shape", "nonfinite", "stale")
+REJECT_REASONS = ("auth", "malformed", "version", "fleet", "sender", "shape", "nonfinite", "replay",
+                  "future", "stale")
+
+CONTROL_WINDOW_S = 10.0
+"""A start or stop is accepted only if its send time is within this many seconds of the
+receiver's clock (read as the launcher's when the clock offset was measured)."""
 
 _F64LE = np.dtype("<f8")
 
@@ -52,15 +67,19 @@ class Envelope:
     t: float
     data: np.ndarray  # shape as sent, float64
     sent: float = 0.0
+    k: int = 0
+    """The tick the payload refers to."""
+    run: int = 0
 
 
 def encode(fleet: str, src: int, inc: int, seq: int, t: float, data: np.ndarray,
-           sent: float | None = None, key: bytes | None = None) -> bytes:
-    """Pack one envelope; ``sent`` defaults to ``t``; with a fleet ``key`` the HMAC tag is appended."""
+           sent: float | None = None, key: bytes | None = None, *, tick: int = 0, run: int = 0) -> bytes:
+    """Pack one envelope for tick ``tick`` of run ``run``; ``sent`` defaults to ``t``; with a fleet
+    ``key`` the HMAC tag is appended."""
     arr = np.ascontiguousarray(data, dtype=_F64LE)
     body = msgpack.packb(
-        {"v": PROTOCOL_VERSION, "fleet": fleet, "src": int(src), "inc": int(inc),
-         "seq": int(seq), "t": float(t), "sent": float(t if sent is None else sent),
+        {"v": PROTOCOL_VERSION, "fleet": fleet, "run": int(run), "src": int(src), "inc": int(inc),
+         "seq": int(seq), "k": int(tick), "t": float(t), "sent": float(t if sent is None else sent),
          "shape": list(arr.shape), "data": arr.tobytes()},
         use_bin_type=True,
     )
@@ -74,9 +93,8 @@ def _int(m: dict[str, Any], key: str) -> int:
     return v
 
 
-def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...],
-           key: bytes | None = None) -> Envelope:
-    """Decode and validate one envelope (first its HMAC tag, with a fleet ``key``). Raises :class:`Reject`."""
+def _body(payload: bytes, key: bytes | None) -> dict[str, Any]:
+    """The msgpack map of a payload, its HMAC tag checked first with a fleet ``key``."""
     if key is not None:
         body = auth.verify(key, payload)
         if body is None:
@@ -88,14 +106,27 @@ def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...]
         raise Reject("malformed", type(exc).__name__) from None
     if not isinstance(m, dict):
         raise Reject("malformed", "not a map")
+    return m
+
+
+def _version_and_fleet(m: dict[str, Any], fleet: str) -> None:
     if type(m.get("v")) is not int or m.get("v") != PROTOCOL_VERSION:
         raise Reject("version", f"version {m.get('v')!r}")
     if m.get("fleet") != fleet:
         raise Reject("fleet", f"fleet {m.get('fleet')!r}")
+
+
+def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...],
+           key: bytes | None = None) -> Envelope:
+    """Decode and validate one envelope (first its HMAC tag, with a fleet ``key``). Raises :class:`Reject`."""
+    m = _body(payload, key)
+    _version_and_fleet(m, fleet)
     src = _int(m, "src")
     if not 0 <= src < n_senders:
         raise Reject("sender", f"sender {src}")
-    inc, seq = _int(m, "inc"), _int(m, "seq")
+    inc, seq, run, k = _int(m, "inc"), _int(m, "seq"), _int(m, "run"), _int(m, "k")
+    if run < 0 or k < 0:
+        raise Reject("malformed", "run or k is negative")
     t, sent = m.get("t"), m.get("sent")
     for name, v in (("t", t), ("sent", sent)):
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -109,4 +140,38 @@ def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...]
     arr = np.frombuffer(data, dtype=_F64LE).reshape(shape)
     if not np.isfinite(arr).all():
         raise Reject("nonfinite", f"from robot {src}")
-    return Envelope(fleet, src, inc, seq, float(t), arr.astype(np.float64, copy=False), float(sent))  # type: ignore[arg-type]
+    return Envelope(fleet, src, inc, seq, float(t), arr.astype(np.float64, copy=False),  # type: ignore[arg-type]
+                    float(sent), k, run)
+
+
+# -- control messages -------------------------------------------------------------------------
+
+def encode_control(kind: str, fleet: str, run: int, fields: dict[str, Any], key: bytes | None = None) -> bytes:
+    """A control message ``{v, kind, fleet, run, **fields}``, sealed with the fleet ``key``."""
+    body = {"v": PROTOCOL_VERSION, "kind": kind, "fleet": fleet, "run": int(run), **fields}
+    return auth.seal(key, msgpack.packb(body, use_bin_type=True))
+
+
+def decode_control(payload: bytes, kind: str, fleet: str, key: bytes | None = None,
+                   run: int | None = None) -> dict[str, Any]:
+    """The fields of a control message of ``kind`` for ``fleet``; with ``run``, it must be that run's
+    (else ``replay``). Raises :class:`Reject`."""
+    m = _body(payload, key)
+    _version_and_fleet(m, fleet)
+    if m.get("kind") != kind:
+        raise Reject("malformed", f"kind {m.get('kind')!r}, expected {kind!r}")
+    got = _int(m, "run")
+    if run is not None and got != run:
+        raise Reject("replay", f"run {got:x}, not {run:x}")
+    return m
+
+
+def window_reject(sent_ns: int, now_ns: int, window_s: float = CONTROL_WINDOW_S) -> Reject | None:
+    """``replay`` if a control message was sent more than ``window_s`` before ``now_ns`` (both wall
+    clock, ns since the epoch), ``future`` if more than that after; None within the window."""
+    age = (now_ns - sent_ns) * 1e-9
+    if age > window_s:
+        return Reject("replay", f"sent {age:.3g} s ago")
+    if age < -window_s:
+        return Reject("future", f"sent {-age:.3g} s ahead of our clock")
+    return None

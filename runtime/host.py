@@ -14,7 +14,7 @@ from typing import Any
 from runtime import envelope
 from runtime.app import MissionLike, RobotProgram, TickOutput
 from runtime.faults import FaultyTransport, est_sender
-from runtime.inbox import Inbox
+from runtime.inbox import Inbox, max_age_ticks
 from runtime.keys import est_key, truth_key
 from runtime.transport.base import Subscription, Transport
 from runtime.world import TruthBoard, decode_truth, encode_truth
@@ -50,7 +50,8 @@ class LinkUse:
 
 class RobotHost:
     def __init__(self, mission: MissionLike, program: RobotProgram, transport: Transport,
-                 incarnation: int, truth: TruthBoard | None = None, key: bytes | None = None) -> None:
+                 incarnation: int, truth: TruthBoard | None = None, key: bytes | None = None,
+                 run: int = 0) -> None:
         self.mission = mission
         self.program = program
         self.robot_id = program.robot_id
@@ -65,7 +66,9 @@ class RobotHost:
         self.incarnation = incarnation
         self.key = est_key(mission.fleet, self.robot_id)
         self.fleet_key = key
-        self.inbox = Inbox(mission.fleet, mission.n_robots, tuple(mission.payload_shape), key=key)
+        self.inbox = Inbox(mission.fleet, mission.n_robots, tuple(mission.payload_shape), key=key, run=run)
+        self.run = run
+        self._max_age = max_age_ticks(mission.max_age, mission.sample_time)
         self.subs: dict[int, Subscription] = {
             j: transport.subscribe(est_key(mission.fleet, j))
             for j in potential_in_neighbours(mission, self.robot_id)
@@ -95,14 +98,16 @@ class RobotHost:
     def step(self, t: float) -> TickOutput:
         """Take in what arrived, pick the fresh in-neighbour estimates in force at t, tick."""
         self.now = t
+        T = self.mission.sample_time
+        k = round(t / T)  # the tick of t = k T
         for j, sub in self.subs.items():
             for payload in sub.drain():
-                self.inbox.offer(payload, expected_src=j)
+                self.inbox.offer(payload, expected_src=j, now=k)
         self._take_truth()
         positions = self.truth.positions if self.truth is not None else None
         senders = self.mission.topology.in_neighbours(t, self.robot_id, positions)
-        fresh = self.inbox.fresh(senders, t, self.mission.max_age)
-        self.last_ages = {j: t - env.t for j, env in fresh.items()}
+        fresh = self.inbox.fresh(senders, k, self._max_age)
+        self.last_ages = {j: (k - env.k) * T for j, env in fresh.items()}
         self.last_missing = [j for j in senders if j not in fresh]
         if fresh or self._last_link_t is None:
             self._last_link_t = t
@@ -154,15 +159,20 @@ class RobotHost:
                                    encode_truth(self.mission.fleet, self.robot_id, t, pose["position"],
                                                 pose.get("heading")))
 
+    def bind_run(self, run: int) -> None:
+        """Send and accept estimates of run ``run`` only (the agent learns it from the start)."""
+        self.run = self.inbox.run = run
+
     def publish(self, t_payload: float, out: TickOutput, sent: float) -> None:
-        """Send the tick's payload, stamped with the mission time it refers to and the send time."""
+        """Send the tick's payload, stamped with the tick and mission time it refers to and the send time."""
         if out.publish is None:
             return
         self.seq += 1
         self.transport.publish(
             self.key,
             envelope.encode(self.mission.fleet, self.robot_id, self.incarnation, self.seq,
-                            t_payload, out.publish, sent=sent, key=self.fleet_key),
+                            t_payload, out.publish, sent=sent, key=self.fleet_key,
+                            tick=round(t_payload / self.mission.sample_time), run=self.run),
         )
         self.sent += 1
 

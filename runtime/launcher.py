@@ -172,6 +172,7 @@ class Launcher:
         mission_file = rundir.write_mission(run_dir, m.resolved())
         (run_dir / "logs").mkdir(exist_ok=True)
         t_launch = time.monotonic()
+        self.run_id = auth.new_run_id()  # binds every start, stop and reply to this run
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         hub = None
         code = 0
@@ -180,7 +181,8 @@ class Launcher:
                 if self.cfg.router else self._open_hub(Hub)
             self.timing["hub_ready_s"] = time.monotonic() - t_launch
             session = hub.session
-            server = MissionServer(session, m.fleet, mission_file.read_text(), self.cfg.fleet_key)  # noqa: F841
+            server = MissionServer(session, m.fleet, mission_file.read_text(), self.cfg.fleet_key,  # noqa: F841
+                                   run=self.run_id)
             watcher: AliveWatcher[int] = AliveWatcher(session, f"fleet/{m.fleet}/alive", parse=int)
             status_rx = ZenohTransport(session, own_session=False, depth=4)
             status = {i: status_rx.subscribe(keys.status_key(m.fleet, i)) for i in range(m.n_robots)}
@@ -194,7 +196,7 @@ class Launcher:
                 return self._finish(run_dir, code, started=False)
             self.timing["all_alive_s"] = time.monotonic() - t_launch
             t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
-            start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger)
+            start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger, run=self.run_id)
             self.timing["launch_to_start_s"] = self.timing["all_alive_s"] + self.cfg.start_lead
             self.say(f"fleet run {m.name}: {m.n_robots} robots alive "
                      f"({len(self.local)} local) in {self.timing['all_alive_s']:.2f} s; "
@@ -333,7 +335,6 @@ class Launcher:
         n_ticks = int(math.floor(m.duration / m.sample_time + 1e-9)) + 1
         t0 = start.t0_unix_ns * 1e-9
         end_wall = t0 + (n_ticks - 1) * period
-        payload = start.encode(m.fleet, self.cfg.fleet_key)
         start_key = keys.ctl_key(m.fleet, "start")
         last_start = 0.0
         failed = False
@@ -347,7 +348,7 @@ class Launcher:
             while not self.stop.is_set():
                 now = time.time()
                 if now - last_start >= START_REPEAT_S:
-                    session.put(start_key, payload)
+                    session.put(start_key, start.encode(m.fleet, self.cfg.fleet_key))  # stamped now
                     last_start = now
                 t_now = (now - t0) * start.speed
                 while pending and pending[0].at <= t_now:
@@ -423,7 +424,8 @@ class Launcher:
     def _stop_children(self, hub: Any) -> None:
         if hub is not None:
             try:
-                hub.session.put(keys.ctl_key(self.mission.fleet, "stop"), stop_payload(self.cfg.fleet_key))
+                hub.session.put(keys.ctl_key(self.mission.fleet, "stop"),
+                                stop_payload(self.cfg.fleet_key, self.mission.fleet, self.run_id))
             except Exception:  # the hub may already be unusable; signals follow anyway
                 pass
         alive = [c for c in self.children.values() if c.proc.poll() is None]

@@ -50,6 +50,12 @@ def incarnations(seed: int, n: int) -> list[int]:
     return [int(v) for v in rng.integers(1, 2**62, size=n)]
 
 
+def sim_run_id(seed: int) -> int:
+    """The run id of a simulated fleet, from its seed (a launcher draws one at random); results
+    do not depend on it."""
+    return int(np.random.default_rng([seed, 515151]).integers(1, 2**63))
+
+
 def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | None = None,
              summarize: bool = True) -> SimResult:
     t_wall = time.perf_counter()
@@ -59,8 +65,9 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     faults: RobotFaults = getattr(mission, "robot_faults", None) or RobotFaults()
     n = mission.n_robots
     incs = incarnations(mission.seed, n)
+    run = sim_run_id(mission.seed)
     truth = TruthBoard(n, mission.payload_shape[-1]) if needs_truth(mission) else None
-    hosts: list[RobotHost | None] = [RobotHost(mission, app.robot(mission, i), bus, incs[i], truth)
+    hosts: list[RobotHost | None] = [RobotHost(mission, app.robot(mission, i), bus, incs[i], truth, run=run)
                                      for i in range(n)]
     if truth is not None:  # every pose is known before the first tick
         for h in hosts:
@@ -114,7 +121,8 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
                     last = last_record[i]
                     resume = resume_state(last, restarts[i]) if last is not None else None
                     host = hosts[i] = RobotHost(mission, app.robot(mission, i, resume=resume), bus,
-                                                incarnations(mission.seed + 7 * restarts[i], n)[i], truth)
+                                                incarnations(mission.seed + 7 * restarts[i], n)[i], truth,
+                                                run=run)
                     rec.write(EVENTS_TOPIC, t, {"t": t, "kind": "restart", "robot": i,
                                                 "detail": f"robot {i} restarted (incarnation {host.incarnation:x})"})
                 if faults.stalled(i, tau):
