@@ -14,25 +14,28 @@ SHAPE = (5, 2)
 
 
 def _msg(**over: object) -> bytes:
-    m = {"v": 1, "fleet": "f", "src": 1, "inc": 9, "seq": 1, "t": 0.3, "sent": 0.0, "shape": [5, 2],
-         "data": np.arange(10, dtype="<f8").tobytes()}
+    m = {"v": 2, "fleet": "f", "run": 0, "src": 1, "inc": 9, "seq": 1, "k": 1, "t": 0.3, "sent": 0.0,
+         "shape": [5, 2], "data": np.arange(10, dtype="<f8").tobytes()}
     m.update(over)
     return msgpack.packb(m, use_bin_type=True)
 
 
 @given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=10, max_size=10),
-       st.integers(0, 4), st.integers(0, 2**63 - 1), st.integers(0, 2**63 - 1))
-def test_round_trip_is_exact(values: list[float], src: int, inc: int, seq: int) -> None:
+       st.integers(0, 4), st.integers(0, 2**63 - 1), st.integers(0, 2**63 - 1), st.integers(0, 2**63 - 1),
+       st.integers(0, 2**63 - 1))
+def test_round_trip_is_exact(values: list[float], src: int, inc: int, seq: int, k: int, run: int) -> None:
     data = np.array(values).reshape(SHAPE)
-    env = envelope.decode(envelope.encode("f", src, inc, seq, 1.5, data), fleet="f", n_senders=5, shape=SHAPE)
-    assert (env.src, env.inc, env.seq, env.t) == (src, inc, seq, 1.5)
+    env = envelope.decode(envelope.encode("f", src, inc, seq, 1.5, data, tick=k, run=run), fleet="f", n_senders=5,
+                          shape=SHAPE)
+    assert (env.src, env.inc, env.seq, env.t, env.k, env.run) == (src, inc, seq, 1.5, k, run)
     assert np.array_equal(env.data, data)
 
 
 @pytest.mark.parametrize(("payload", "reason"), [
     (b"\xc1garbage", "malformed"),
     (msgpack.packb([1, 2, 3]), "malformed"),
-    (_msg(v=2), "version"),
+    (_msg(v=1), "version"),
+    (_msg(v=3), "version"),
     (_msg(fleet="other"), "fleet"),
     (_msg(src=5), "sender"),
     (_msg(src=-1), "sender"),
@@ -44,6 +47,11 @@ def test_round_trip_is_exact(values: list[float], src: int, inc: int, seq: int) 
     (_msg(sent=math.inf), "malformed"),
     (_msg(v=True), "version"),
     (_msg(seq=1.5), "malformed"),
+    (_msg(k=1.0), "malformed"),
+    (_msg(k=-1), "malformed"),
+    (_msg(k=None), "malformed"),
+    (_msg(run=True), "malformed"),
+    (_msg(run=-3), "malformed"),
 ])
 def test_decode_rejects_with_reason(payload: bytes, reason: str) -> None:
     with pytest.raises(Reject) as exc:
@@ -54,17 +62,29 @@ def test_decode_rejects_with_reason(payload: bytes, reason: str) -> None:
 
 def test_inbox_keeps_newest_counts_rejects_and_filters_age() -> None:
     box = Inbox("f", 5, SHAPE)
-    assert box.offer(_msg(seq=2, t=0.6)) is not None
-    assert box.offer(_msg(seq=2, t=0.6)) is None  # duplicate
-    assert box.offer(_msg(seq=1, t=0.3)) is None  # older
-    assert box.offer(_msg(inc=10, seq=1, t=0.9)) is not None  # restarted sender: new incarnation
+    assert box.offer(_msg(seq=2, k=2, t=0.6)) is not None
+    assert box.offer(_msg(seq=2, k=2, t=0.6)) is None  # duplicate
+    assert box.offer(_msg(seq=1, k=1, t=0.3)) is None  # older
+    assert box.offer(_msg(seq=3, k=2, t=0.6)) is None  # a newer seq for a tick already accepted
+    assert box.offer(_msg(inc=10, seq=1, k=3, t=0.9)) is not None  # restarted sender: new incarnation
     assert box.offer(_msg(data=np.full(10, math.nan).tobytes())) is None
     assert box.offer(_msg(src=2, seq=1), expected_src=3) is None  # wrong key
-    assert box.rejected == {"stale": 2, "nonfinite": 1, "sender": 1}
+    assert box.rejected == {"stale": 3, "nonfinite": 1, "sender": 1}
     assert box.accepted == 2
-    assert box.received == 6
-    assert set(box.fresh((1, 2), now=1.0, max_age=0.5)) == {1}
-    assert box.fresh((1,), now=2.0, max_age=0.5) == {}
+    assert box.received == 7
+    assert set(box.fresh((1, 2), now=3, max_age=1)) == {1}
+    assert box.fresh((1,), now=5, max_age=1) == {}  # two ticks old
+    assert set(box.fresh((1,), now=5, max_age=None)) == {1}
+
+
+def test_max_age_in_whole_ticks() -> None:
+    from runtime.inbox import max_age_ticks
+
+    assert max_age_ticks(0.9, 0.3) == 3  # 0.9 / 0.3 = 3.0000000000000004
+    assert max_age_ticks(3 * 0.1, 0.1) == 3  # 0.30000000000000004 / 0.1 = 3.0000000000000004
+    assert max_age_ticks(0.7, 0.1) == 7  # 6.999999999999999
+    assert max_age_ticks(0.25, 0.1) == 2
+    assert max_age_ticks(math.inf, 0.1) is None
 
 
 KEY = b"k" * 16

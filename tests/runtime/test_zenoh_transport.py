@@ -342,7 +342,7 @@ CHILD = textwrap.dedent(
     deadline = time.monotonic() + 20  # never outlive the test by long
     seq = 0
     while time.monotonic() < deadline:
-        tr.publish(f"fleet/{fleet}/est/1", envelope.encode(fleet, 1, 42, seq, 0.01 * seq, x + seq))
+        tr.publish(f"fleet/{fleet}/est/1", envelope.encode(fleet, 1, 42, seq, 0.01 * seq, x + seq, tick=seq))
         seq += 1
         time.sleep(0.005)
     """
@@ -402,7 +402,8 @@ def test_protocol_doc_example_is_what_the_encoder_writes():
     block = doc.split("<!-- example-envelope:", 1)[1].split("```", 2)[1]
     written = bytes.fromhex(block)
     x = np.array([[0.5, -1.0], [2.0, 0.25]])
-    assert written == envelope.encode("demo", 1, 1234567890123, 7, 2.1, x, sent=1.8)
+    assert written == envelope.encode("demo", 1, 1234567890123, 7, 2.1, x, sent=1.8, tick=21,
+                                      run=0x0123456789ABCDEF)
     assert f"produces these {len(written)} bytes" in doc
     env = envelope.decode(written, fleet="demo", n_senders=3, shape=(2, 2))
     np.testing.assert_array_equal(env.data, x)
