@@ -198,7 +198,7 @@ class Agent:
         self.stop = asyncio.Event()
         self.stats = TickStats()
         self.start: StartMessage | None = None
-        self.run: int | None = None  # the run id, once known (from the clock reply or the start)
+        self.run_id: int | None = None  # the run id, once known (from the clock reply or the start)
         self._control_logged: set[tuple[str, str]] = set()
         self.ticks_done = 0
         self.missing_total = 0  # in-neighbour estimates due but not fresh, over all ticks
@@ -257,7 +257,7 @@ class Agent:
         self.clock = await asyncio.to_thread(deploy.measure_clock_offset, session, self.mission.fleet,
                                              key=self.cfg.fleet_key, timeout=1.0)
         if self.clock is not None and self.clock.run is not None:
-            self.run = self.clock.run  # only this run's start and stop are accepted
+            self.run_id = self.clock.run  # only this run's start and stop are accepted
         if self.clock is not None:
             log.info("robot %d: clock offset to the launcher %+.3f ms (round trip %.3f ms, %d rounds)",
                      self.robot_id, 1e3 * self.clock.offset_s, 1e3 * self.clock.rtt_s, self.clock.rounds)
@@ -350,7 +350,7 @@ class Agent:
         if not self.stop.is_set():
             for p in self._stop_sub.drain():
                 try:
-                    accept_stop(p, self.mission.fleet, self.cfg.fleet_key, self.run, self._launcher_now_ns())
+                    accept_stop(p, self.mission.fleet, self.cfg.fleet_key, self.run_id, self._launcher_now_ns())
                 except Reject as rej:
                     self._control_rejected("stop", rej)
                     continue
@@ -364,12 +364,12 @@ class Agent:
         while time.monotonic() < deadline and not self._stop_requested():
             for payload in self._start_sub.drain():
                 try:
-                    msg = accept_start(payload, self.mission.fleet, self.cfg.fleet_key, self.run,
+                    msg = accept_start(payload, self.mission.fleet, self.cfg.fleet_key, self.run_id,
                                        self._launcher_now_ns())
                 except Reject as rej:
                     self._control_rejected("start", rej)
                     continue
-                self.run = msg.run
+                self.run_id = msg.run
                 self.host.bind_run(msg.run)
                 return msg
             await asyncio.sleep(0.02)
@@ -459,7 +459,7 @@ class Agent:
             return
         lat = self.stats.lateness
         stats = {
-            "robot": self.robot_id, "incarnation": self.incarnation, "run": self.run, "ticks": self.ticks_done,
+            "robot": self.robot_id, "incarnation": self.incarnation, "run": self.run_id, "ticks": self.ticks_done,
             "deadline_misses": self.stats.missed,
             "clock_offset": (None if self.clock is None else
                              {"offset_s": self.clock.offset_s, "rtt_s": self.clock.rtt_s,

@@ -82,25 +82,26 @@ def bench_ticks(sizes: Sequence[int], repeat: int) -> list[tuple]:
 
             tick = _per_call(step, max(1, 2000 // n), repeat)
             # The host decodes what its two in-neighbours sent; the messages are encoded once
-            # beforehand (their cost is the senders'), alternating incarnations so that each
-            # is accepted as new, and stamped at 0 with an unbounded max_age so that each is used.
+            # beforehand (their cost is the senders'), one per call with increasing ticks so that
+            # each is accepted as new, and with an unbounded max_age so that each is used.
             hm = parse({**tick_mission(n, law), "network": {"max_age": 1e9}})
             bus = MemoryBus()
             host = RobotHost(hm, FormationRobot(hm, n // 2), bus, 1)
-            payloads = {j: [envelope.encode(hm.fleet, j, inc, 1, 0.0, nbrs[j]) for inc in (1, 2)]
-                        for j in nbrs}
+            calls = max(1, 2000 // n)
+            payloads = {j: [envelope.encode(hm.fleet, j, 1, c, 0.3 * c, nbrs[j], tick=c)
+                            for c in range(1, calls * repeat + 2)] for j in nbrs}
             k = [0]
 
             def host_step(host=host, bus=bus, payloads=payloads, k=k, fleet=hm.fleet) -> None:
                 k[0] += 1
                 tk = 10.0 + 0.3 * k[0]
                 for j, p in payloads.items():
-                    bus.publish(f"fleet/{fleet}/est/{j}", p[k[0] % 2])
+                    bus.publish(f"fleet/{fleet}/est/{j}", p[k[0] - 1])
                 out = host.step(tk)
                 host.publish(tk + 0.3, out, sent=tk)
                 assert len(host.last_ages) == 2
 
-            hs = _per_call(host_step, max(1, 2000 // n), repeat)
+            hs = _per_call(host_step, calls, repeat)
             rows.append((n, law, *tick, *hs))
     return rows
 

@@ -43,7 +43,8 @@ def test_an_estimate_recorded_in_an_earlier_run_is_rejected_as_replay(key: bytes
     assert box.rejected == {"replay": 1}
     assert box.latest == {}
     good = box.offer(est(1, inc=8, seq=1, k=3, key=key), expected_src=1, now=3)
-    assert good is not None and good.run == RUN_B
+    assert good is not None
+    assert good.run == RUN_B
     assert box.offer(old, expected_src=1, now=3) is None  # still not, after a genuine one
     assert box.rejected == {"replay": 2}
     assert box.fresh((1,), now=3, max_age=3)[1].data[0, 0] == 0.0
@@ -96,11 +97,13 @@ def _one_ulp_case(T: float) -> int:
 def test_selection_picks_the_estimate_of_tick_k_when_float_times_are_one_ulp_off(T: float) -> None:
     k = _one_ulp_case(T)
     t_sender = (k - 1) * T + T  # published at the end of tick k-1 for t_k
-    assert t_sender > k * T and np.nextafter(k * T, np.inf) >= t_sender
+    assert t_sender > k * T
+    assert np.nextafter(k * T, np.inf) >= t_sender
     box = Inbox(FLEET, 5, SHAPE, run=RUN_B)
     previous = envelope.encode(FLEET, 1, 3, 1, (k - 2) * T + T, np.full(SHAPE, 1.0), tick=k - 1, run=RUN_B)
     current = envelope.encode(FLEET, 1, 3, 2, t_sender, np.full(SHAPE, 2.0), tick=k, run=RUN_B)
-    assert box.offer(previous, now=k) is not None and box.offer(current, now=k) is not None
+    assert box.offer(previous, now=k) is not None
+    assert box.offer(current, now=k) is not None
     used = box.fresh((1,), now=k, max_age=0)[1]  # max_age 0: only an estimate of tick k itself
     assert (used.k, used.data[0, 0]) == (k, 2.0)
     # The tick decides, not t: an estimate for tick k+1 is kept for the next tick even if its t
@@ -131,7 +134,8 @@ def test_hosts_pick_the_estimate_of_the_current_tick_and_record_age_zero() -> No
         outs = [h.step(t) for h in hosts]
         if k:
             for h in hosts:
-                assert h.last_missing == [] and h.last_ages and set(h.last_ages.values()) == {0.0}, (k, h.last_ages)
+                assert h.last_missing == [], (k, h.robot_id)
+                assert set(h.last_ages.values()) == {0.0}, (k, h.last_ages)
         for h, out in zip(hosts, outs, strict=True):
             h.publish(t + m.sample_time, out, sent=t)
     assert all(sum(h.inbox.rejected.values()) == 0 for h in hosts)
@@ -216,7 +220,7 @@ def _agent(tmp_path: Path) -> Agent:
 
 def test_the_agent_ignores_and_counts_a_replayed_stop_and_obeys_its_own_runs(tmp_path: Path) -> None:
     a = _agent(tmp_path)
-    a.run = RUN_B
+    a.run_id = RUN_B
     a._stop_sub.queue = [stop_payload(KEY, FLEET, RUN_A)] * 3  # replayed at once: within the window
     assert not a._stop_requested()
     assert a.host.inbox.rejected == {"replay": 3}
@@ -231,12 +235,15 @@ def test_the_agent_does_not_start_from_a_replayed_start(tmp_path: Path) -> None:
     current = StartMessage(now + 10**9, 10.0, run=RUN_B).encode(FLEET, KEY)
     a._start_sub.queue = [old, old, current]
     got = asyncio.run(a._wait_start())
-    assert got is not None and got.run == RUN_B
-    assert a.run == RUN_B and a.host.run == RUN_B and a.host.inbox.run == RUN_B
+    assert got is not None
+    assert got.run == RUN_B
+    assert a.run_id == RUN_B
+    assert a.host.run == RUN_B
+    assert a.host.inbox.run == RUN_B
     assert a.host.inbox.rejected == {"replay": 2}
     # Knowing its run (from the clock reply), a fresh-looking start of another run is refused too.
     b = _agent(tmp_path)
-    b.run = RUN_B
+    b.run_id = RUN_B
     b._start_sub.queue = [StartMessage(now, 10.0, run=RUN_A).encode(FLEET, KEY), current]
     assert asyncio.run(b._wait_start()).run == RUN_B
     assert b.host.inbox.rejected == {"replay": 1}
@@ -310,9 +317,13 @@ def _launcher(run: int, key: bytes | None = KEY) -> _LauncherSession:
 def test_mission_and_clock_replies_answer_only_the_query_they_were_made_for(key: bytes | None) -> None:
     s = _launcher(RUN_B, key)
     text, digest = deploy.fetch_mission(s, FLEET, key=key, timeout=2.0)
-    assert text == MISSION_YAML and digest == s.server.sha256
+    assert text == MISSION_YAML
+    assert digest == s.server.sha256
     clock = deploy.measure_clock_offset(s, FLEET, rounds=3, key=key)
-    assert clock is not None and clock.run == RUN_B and clock.rounds == 3 and clock.rejected == 0
+    assert clock is not None
+    assert clock.run == RUN_B
+    assert clock.rounds == 3
+    assert clock.rejected == 0
     nonces = [deploy.query_nonce(q) for q in s.queries]
     assert all(n is not None and len(n) == auth.NONCE_BYTES for n in nonces)
     assert len(set(nonces)) == len(nonces)  # a fresh nonce per query
