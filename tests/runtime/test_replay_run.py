@@ -69,10 +69,14 @@ def test_a_recorded_start_and_stop_replayed_into_a_later_run_change_nothing(tmp_
     assert {i: r["ticks"] for i, r in robots.items()} == {str(i): n_ticks for i in range(4)}  # nobody stopped early
     assert all(set(r["rejected"]) == {"replay"} for r in robots.values()), robots
     assert all(r["rejected"]["replay"] >= 10 for r in robots.values()), robots
+    logs = []
     for i in range(4):
         stats = json.loads((out / "robots" / f"robot-{i}.json").read_text())
         first = json.loads((tmp_path / "run1" / "robots" / f"robot-{i}.json").read_text())
         assert stats["run"] != first["run"]
-        log = (out / "logs" / f"robot-{i}.log").read_text()
-        assert "start message rejected (replay" in log
-        assert "stop message rejected (replay" in log
+        logs.append((out / "logs" / f"robot-{i}.log").read_text())
+        assert "stop message rejected (replay" in logs[-1]  # replayed all along its ticks
+        assert "stop requested by the launcher" not in logs[-1].split("done after")[0]
+    # The old start is replayed every 20 ms while the robots start up, so some robot drained one
+    # before the genuine start (a robot alive last may see the genuine one first).
+    assert any("start message rejected (replay" in log for log in logs)
