@@ -75,7 +75,7 @@ class Envelope:
 def encode(fleet: str, src: int, inc: int, seq: int, t: float, data: np.ndarray,
            sent: float | None = None, key: bytes | None = None, *, tick: int = 0, run: int = 0) -> bytes:
     """Pack one envelope for tick ``tick`` of run ``run``; ``sent`` defaults to ``t``; with a fleet
-    ``key`` the HMAC tag is appended."""
+    ``key`` the HMAC tag is appended. A receiver accepts from one sender only increasing ticks."""
     arr = np.ascontiguousarray(data, dtype=_F64LE)
     body = msgpack.packb(
         {"v": PROTOCOL_VERSION, "fleet": fleet, "run": int(run), "src": int(src), "inc": int(inc),
