@@ -212,6 +212,7 @@ class Launcher:
         mission_file = rundir.write_mission(run_dir, m.resolved())
         (run_dir / "logs").mkdir(exist_ok=True)
         t_launch = time.monotonic()
+        self.run_id = auth.new_run_id()  # binds every start, stop and reply to this run
         hub = None
         code = 0
         started = False
@@ -226,7 +227,8 @@ class Launcher:
                 hub = RouterClient(self.hubproc.endpoint, self._security("launcher"), lease_ms=HUB_LEASE_MS)
             self.timing["hub_ready_s"] = time.monotonic() - t_launch
             session = hub.session
-            server = MissionServer(session, m.fleet, mission_file.read_text(), self.cfg.fleet_key)  # noqa: F841
+            server = MissionServer(session, m.fleet, mission_file.read_text(), self.cfg.fleet_key,  # noqa: F841
+                                   run=self.run_id)
             token = declare_alive(session, keys.launcher_key(m.fleet))  # noqa: F841  robots follow it
             watcher: AliveWatcher[int] = AliveWatcher(session, f"fleet/{m.fleet}/alive", parse=int)
             status_rx = ZenohTransport(session, own_session=False, depth=4)
@@ -241,7 +243,7 @@ class Launcher:
                 return self._finish(run_dir, code, started=False)
             self.timing["all_alive_s"] = time.monotonic() - t_launch
             t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
-            start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger)
+            start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger, run=self.run_id)
             self.timing["launch_to_start_s"] = self.timing["all_alive_s"] + self.cfg.start_lead
             self.say(f"fleet run {m.name}: {m.n_robots} robots alive "
                      f"({len(self.local)} local) in {self.timing['all_alive_s']:.2f} s; "
@@ -395,7 +397,6 @@ class Launcher:
         n_ticks = int(math.floor(m.duration / m.sample_time + 1e-9)) + 1
         t0 = start.t0_unix_ns * 1e-9
         end_wall = t0 + (n_ticks - 1) * period
-        payload = start.encode(m.fleet, self.cfg.fleet_key)
         start_key = keys.ctl_key(m.fleet, "start")
         last_start = 0.0
         failed = False
@@ -433,7 +434,7 @@ class Launcher:
                     settle_until = mono + 1.0  # liveliness tokens come back a moment after the session
                 if connected and now - last_start >= START_REPEAT_S:
                     try:
-                        session.put(start_key, payload)
+                        session.put(start_key, start.encode(m.fleet, self.cfg.fleet_key))  # stamped now
                     except Exception:  # a session in the middle of reconnecting
                         pass
                     last_start = now
@@ -544,7 +545,8 @@ class Launcher:
     def _stop_children(self, hub: Any) -> None:
         if hub is not None:
             try:
-                hub.session.put(keys.ctl_key(self.mission.fleet, "stop"), stop_payload(self.cfg.fleet_key))
+                hub.session.put(keys.ctl_key(self.mission.fleet, "stop"),
+                                stop_payload(self.cfg.fleet_key, self.mission.fleet, self.run_id))
             except Exception:  # the hub may already be unusable; signals follow anyway
                 pass
         alive = [c for c in self.children.values() if c.proc.poll() is None]
