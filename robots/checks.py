@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from robots import analysis, formation
-from robots.mission import Mission, _grid
+from robots.mission import MAX_RECORD_BYTES, MAX_TICKS, Mission, _bytes, _grid
 from runtime.app import CheckReport
 
 
@@ -58,6 +58,12 @@ def check(mission: Mission) -> CheckReport:
         rep.lines.append("network faults are injected (loss, delay, partitions): see summary.json 'network' "
                          "for what was measured")
     rep.lines.extend(_input_lines(m))
+    rep.lines.append(f"run size: {m.n_ticks} ticks x {m.n_robots} robots, recording about "
+                     f"{_bytes(m.record_bytes)} (record.estimates: {m.record.estimates})")
+    if m.n_ticks > MAX_TICKS or m.record_bytes > MAX_RECORD_BYTES:
+        rep.warnings.append(f"allow_large: the run is beyond the bounds of a mission ({MAX_TICKS} ticks, "
+                            f"a recording of {_bytes(MAX_RECORD_BYTES)}); the summary at the end of a run reads "
+                            "the whole recording into memory")
     return rep
 
 

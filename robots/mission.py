@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,25 @@ from runtime.robotfaults import RobotFaults, parse_robot_faults
 from runtime.topology import Schedule, parse_schedule
 
 LAWS = ("unsaturated", "saturated", "scaled")
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+"""``name`` and ``fleet``: they become a directory name (``runs/<name>-<time>``) and a
+segment of every Zenoh key (``fleet/<fleet>/...``)."""
+MAX_ROBOTS = 1000
+"""Largest ``robots.count``: the per-robot tick was measured up to N = 1000 (docs/benchmarks.md);
+every robot keeps an N x n estimate of the whole team, so ``fleet sim`` holds N x N x n
+values and ``fleet check`` N x N matrices (about 4 s of analysis at N = 1000, 70 s at 2000)."""
+MAX_TICKS = 1_000_000
+"""Most ticks (duration / sample_time + 1) without ``allow_large: true``."""
+MAX_RECORD_BYTES = 1e9
+"""Largest estimated recording (run.mcap) without ``allow_large: true``: the summary and
+the figures read a whole recording into memory."""
+# Recording cost, measured with fleet sim (docs/missions.md): about 1000 bytes per robot
+# and tick (its state, the fleet metrics and reference, its link counters), 20 bytes per
+# recorded estimate value, and about 800 more per robot and tick with a unicycle plant.
+_BYTES_PER_ROBOT_TICK = 1000
+_BYTES_PER_VALUE = 20
+_BYTES_PER_UNICYCLE_TICK = 800
 OBSERVER_INIT = ("zero", "own_position")
 RECORD_ESTIMATES = ("all", "own", "none")
 
@@ -59,11 +79,17 @@ class Mission:
     network_faults: NetworkFaults
     raw: dict[str, Any] = field(repr=False, compare=False)
     source: str = ""
+    allow_large: bool = False
 
     @property
     def needs_truth(self) -> bool:
         """The plants' sensors see the other robots (the laser): share true poses."""
         return self.plant.model == "unicycle"
+
+    @property
+    def record_bytes(self) -> float:
+        """Estimated size of the run's recording [bytes] (see :func:`record_bytes`)."""
+        return record_bytes(self.n_robots, self.dims, self.n_ticks, self.record.estimates, self.plant.model)
 
     @property
     def payload_shape(self) -> tuple[int, ...]:
@@ -99,14 +125,13 @@ def load(path: str | Path) -> Mission:
 def parse(raw: Any, source: str = "") -> Mission:
     root = schema.Section(raw, "")
     root.get("app", "formation")  # consumed by the runtime's app lookup
-    name = root.string("name")
-    fleet = root.string("fleet", name)
-    if any(c in fleet for c in "/*$?# "):
-        raise schema.fail("fleet", "an id without '/', '*', '$', '?', '#' or spaces", fleet)
+    name = _safe_name(root, "name", schema._MISSING)
+    fleet = _safe_name(root, "fleet", name)
     seed = root.integer("seed", 0, lo=0)
+    allow_large = root.boolean("allow_large", False)
 
     robots = root.section("robots")
-    n = robots.integer("count", lo=1, hi=100_000)
+    n = _robot_count(robots)
     dims = robots.integer("dims", 2, lo=2, hi=3)
     initial = _initial_positions(robots, n, dims)
     robots.done()
@@ -115,6 +140,25 @@ def parse(raw: Any, source: str = "") -> Mission:
     duration = root.number("duration", lo=0.0, lo_open=True)
     if duration < T:
         raise MissionError("duration", f"must be at least one sample_time ({T:g} s), got {duration:g}")
+    ratio = duration / T
+    ticks = math.floor(ratio + 1e-9) + 1 if ratio < 1e18 else math.inf
+    if ticks > MAX_TICKS and (not allow_large or ticks == math.inf):
+        raise MissionError(_size_field(T), f"duration {duration:g} s / sample_time {T:g} s is {ratio + 1:.3g} ticks, "
+                           f"more than the {MAX_TICKS} a mission may have"
+                           + (" without 'allow_large: true'" if ticks < math.inf else ""))
+
+    rec = root.section("record", {})
+    record = RecordSpec(rec.choice("estimates", RECORD_ESTIMATES, "all"))
+    rec.done()
+    plant = parse_plant(root.get("plant", None), "plant", n, dims)
+    check_initial(plant, initial)
+    size = record_bytes(n, dims, ticks, record.estimates, plant.model)
+    if size > MAX_RECORD_BYTES and not allow_large:
+        field_ = "record.estimates" if record.estimates == "all" and record_bytes(
+            n, dims, ticks, "own", plant.model) <= MAX_RECORD_BYTES else _size_field(T)
+        raise MissionError(field_, f"{ticks} ticks x {n} robots would record about {_bytes(size)} "
+                           f"(record.estimates: {record.estimates}), more than the {_bytes(MAX_RECORD_BYTES)} "
+                           "a mission may record without 'allow_large: true'")
 
     g = root.section("gains")
     gains = Gains(
@@ -166,14 +210,7 @@ def parse(raw: Any, source: str = "") -> Mission:
     network_faults = parse_network_faults(
         {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout")} or None, "network", n)
 
-    plant = parse_plant(root.get("plant", None), "plant", n, dims)
-    check_initial(plant, initial)
-
     robot_faults = parse_robot_faults(root.get("faults", None), "faults", n, duration)
-
-    rec = root.section("record", {})
-    record = RecordSpec(rec.choice("estimates", RECORD_ESTIMATES, "all"))
-    rec.done()
     root.done()
 
     return Mission(
@@ -182,7 +219,48 @@ def parse(raw: Any, source: str = "") -> Mission:
         observer_init=observer_init, reference=reference, topology=topology, max_age=max_age,
         link_timeout=link_timeout,
         plant=plant, record=record, robot_faults=robot_faults, network_faults=network_faults, raw=dict(raw), source=source,
+        allow_large=allow_large,
     )
+
+
+def _safe_name(root: schema.Section, key: str, default: Any) -> str:
+    value = root.get(key, default)
+    if not isinstance(value, str) or NAME_PATTERN.fullmatch(value) is None:
+        raise schema.fail(key, "a name of letters, digits, '.', '_' or '-' that starts with a letter or "
+                          "digit, at most 64 characters", value)
+    return value
+
+
+def _robot_count(robots: schema.Section) -> int:
+    n = robots.integer("count", lo=1)
+    if n > MAX_ROBOTS:
+        # fleet sim holds every robot's N x n estimate (and fleet check N x N matrices).
+        dims = robots.raw.get("dims", 2)
+        state = float(n) * n * (dims if dims in (2, 3) else 2) * 8
+        raise MissionError(robots.path_of("count"), f"expected an integer <= {MAX_ROBOTS}, got {n}: every robot "
+                           f"estimates the whole team, so {n} robots hold N x N x n values ({_bytes(state)} "
+                           "in fleet sim)")
+    return n
+
+
+def record_bytes(n: int, dims: int, ticks: int, estimates: str, plant_model: str) -> float:
+    """Estimated size of a run's recording (run.mcap) [bytes]; see the constants above."""
+    per_robot = _BYTES_PER_ROBOT_TICK + (_BYTES_PER_VALUE * n * dims if estimates == "all" else 0)
+    if plant_model == "unicycle":
+        per_robot += _BYTES_PER_UNICYCLE_TICK
+    return float(ticks) * n * per_robot
+
+
+def _size_field(T: float) -> str:
+    """The field a too-large run is blamed on: sub-millisecond ticks are the unusual part."""
+    return "sample_time" if T < 1e-3 else "duration"
+
+
+def _bytes(b: float) -> str:
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if b >= scale:
+            return f"{b / scale:.3g} {unit}"
+    return f"{b / 1e3:.3g} kB"
 
 
 def _initial_positions(robots: schema.Section, n: int, dims: int) -> np.ndarray:

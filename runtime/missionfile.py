@@ -1,33 +1,202 @@
-"""Reading a mission file and handing it to its application."""
+"""Reading a mission file and handing it to its application.
+
+Mission files come from users, other hosts and the network (``fleet agent --fleet``
+fetches one), so the reader bounds what a document may cost before anything else
+looks at it:
+
+- at most :data:`MAX_BYTES` of text;
+- at most :data:`MAX_NODES` values once every alias is expanded (an alias is counted
+  as many times as it is used, so a "billion laughs" document of nested anchors is
+  refused while it is read, at the field that crosses the bound), and no alias to a
+  value that contains it;
+- at most :data:`MAX_DEPTH` levels of nesting;
+- numbers of at most :data:`MAX_NUMBER_CHARS` characters;
+- no key given twice in one mapping (YAML would silently keep the last one).
+
+Anchors and aliases themselves are fine (``defaults: &d {...}`` then ``<<: *d``).
+Floats are read the YAML 1.2 way too: ``1e9``, ``1.0e9`` and ``-2E-3`` are numbers
+(YAML 1.1, PyYAML's default, wants a dot and a signed exponent: ``1.0e+9``).
+"""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
 import yaml
+from yaml.composer import Composer
+from yaml.constructor import SafeConstructor
+from yaml.events import AliasEvent
+from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
+from yaml.resolver import Resolver
 
+from runtime import schema
 from runtime.app import App, MissionLike, load_app
 from runtime.errors import MissionError
+
+MAX_BYTES = 1 << 20
+"""Largest mission file [bytes] (1 MiB; the bundled missions are 1-3 KB)."""
+MAX_NODES = 250_000
+"""Most values (scalars, lists, mappings, keys) in a document after alias expansion."""
+MAX_DEPTH = 32
+"""Deepest nesting of lists and mappings (a mission needs about 6)."""
+MAX_NUMBER_CHARS = 100
+"""Longest number literal (Python refuses to read integers beyond 4300 digits)."""
+
+_INT = "tag:yaml.org,2002:int"
+_FLOAT = "tag:yaml.org,2002:float"
+_MERGE = "tag:yaml.org,2002:merge"
+
+
+class _Resolver(Resolver):
+    """PyYAML's YAML 1.1 resolver plus YAML 1.2 floats with an exponent."""
+
+
+# Matched only after the YAML 1.1 int and float patterns (resolvers are tried in order).
+_Resolver.add_implicit_resolver(
+    _FLOAT, re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9][0-9_]*)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+
+
+class _BoundedComposer(Composer):
+    """PyYAML's composer, counting the values each node stands for (aliases included)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._path: list[str | int] = []
+        self._depth = 0
+        self._sizes: dict[int, int] = {}
+
+    def _where(self) -> str:
+        out = ""
+        for seg in self._path:
+            out = schema.join(out, seg)
+        return out
+
+    def compose_node(self, parent: Node | None, index: Any) -> Node:
+        pushed = True
+        if isinstance(parent, SequenceNode) and isinstance(index, int):
+            self._path.append(index)
+        elif isinstance(parent, MappingNode) and index is not None:
+            self._path.append(str(index.value) if isinstance(index, ScalarNode) else "?")
+        else:
+            pushed = False
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH + 1:  # the document itself is level 0
+                raise MissionError(self._where(), f"nested deeper than {MAX_DEPTH} levels")
+            if self.check_event(AliasEvent):
+                anchor = self.peek_event().anchor
+                target = self.anchors.get(anchor)
+                if target is not None and id(target) not in self._sizes:
+                    raise MissionError(self._where(), f"alias *{anchor} refers to a value that contains it")
+            node = super().compose_node(parent, index)
+            self._account(node)
+            return node
+        finally:
+            self._depth -= 1
+            if pushed:
+                self._path.pop()
+
+    def _account(self, node: Node) -> None:
+        if id(node) in self._sizes:  # an alias: its parent counts it again where it is used
+            return
+        if isinstance(node, ScalarNode):
+            if node.tag in (_INT, _FLOAT) and len(node.value) > MAX_NUMBER_CHARS:
+                raise MissionError(self._where(), f"a number of {len(node.value)} characters "
+                                   f"(at most {MAX_NUMBER_CHARS})")
+            size = 1
+        elif isinstance(node, SequenceNode):
+            size = 1 + sum(self._sizes[id(c)] for c in node.value)
+        else:
+            size = 1
+            seen: dict[tuple[str, str], int] = {}
+            for k, v in node.value:
+                size += self._sizes[id(k)] + self._sizes[id(v)]
+                if isinstance(k, ScalarNode) and k.tag != _MERGE:
+                    line = k.start_mark.line + 1
+                    if (k.tag, k.value) in seen:
+                        raise MissionError(schema.join(self._where(), str(k.value)),
+                                           f"given twice in one mapping (lines {seen[k.tag, k.value]} and {line})")
+                    seen[k.tag, k.value] = line
+        if size > MAX_NODES:
+            raise MissionError(self._where(), f"more than {MAX_NODES} values once YAML aliases are expanded "
+                               "(an alias counts each time it is used)")
+        self._sizes[id(node)] = size
+
+
+def _loader_class() -> type:
+    ns = {"__doc__": "Safe YAML loader with the bounds of this module."}
+    if getattr(yaml, "__with_libyaml__", False):
+        from yaml._yaml import CParser
+
+        def init(self: Any, stream: str) -> None:
+            CParser.__init__(self, stream)
+            SafeConstructor.__init__(self)
+            _Resolver.__init__(self)
+            _BoundedComposer.__init__(self)
+
+        ns["__init__"] = init
+        return type("MissionLoader", (_BoundedComposer, CParser, SafeConstructor, _Resolver), ns)
+    from yaml.parser import Parser
+    from yaml.reader import Reader
+    from yaml.scanner import Scanner
+
+    def init_py(self: Any, stream: str) -> None:
+        Reader.__init__(self, stream)
+        Scanner.__init__(self)
+        Parser.__init__(self)
+        _BoundedComposer.__init__(self)
+        SafeConstructor.__init__(self)
+        _Resolver.__init__(self)
+
+    ns["__init__"] = init_py
+    return type("MissionLoader", (Reader, Scanner, Parser, _BoundedComposer, SafeConstructor, _Resolver), ns)
+
+
+MissionLoader = _loader_class()
+
+
+def safe_load(text: str) -> Any:
+    """``yaml.safe_load`` with the bounds of this module (raises MissionError or yaml.YAMLError)."""
+    loader = MissionLoader(text)
+    try:
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
 
 
 def read_yaml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     try:
-        text = p.read_text()
+        with p.open("rb") as f:
+            data = f.read(MAX_BYTES + 1)
     except OSError as exc:
         raise MissionError("", f"cannot read mission {str(p)!r}: {exc.strerror}") from None
+    if len(data) > MAX_BYTES:
+        raise MissionError("", f"{p}: more than {MAX_BYTES} bytes; a mission file is at most 1 MiB")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MissionError("", f"{p}: not UTF-8 text (byte {exc.start})") from None
     return parse_yaml(text, str(p))
 
 
 def parse_yaml(text: str, source: str) -> dict[str, Any]:
     p = source
+    if len(text) > MAX_BYTES:
+        raise MissionError("", f"{p}: more than {MAX_BYTES} characters; a mission is at most 1 MiB")
     try:
-        raw = yaml.safe_load(text)
+        raw = safe_load(text)
+    except MissionError as exc:
+        raise MissionError(exc.path, f"{exc.message} (in {p})") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         raise MissionError("", f"{p}: not valid YAML{where}") from None
+    except RecursionError:
+        raise MissionError("", f"{p}: nested too deeply") from None
     if not isinstance(raw, dict):
         raise MissionError("", f"{p}: a mission must be a YAML mapping, got {type(raw).__name__}")
     return raw
@@ -44,6 +213,6 @@ def load_text(text: str, source: str) -> tuple[App, MissionLike]:
 def load_raw(raw: dict[str, Any], source: str) -> tuple[App, MissionLike]:
     app_name = raw.get("app")
     if app_name is not None and not isinstance(app_name, str):
-        raise MissionError("app", f"expected an application name, got {app_name!r}")
+        raise MissionError("app", f"expected an application name, got {schema.show(app_name)}")
     app = load_app(app_name)
     return app, app.load_mission(raw, source)

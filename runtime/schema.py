@@ -9,6 +9,7 @@ Unknown keys are errors.
 from __future__ import annotations
 
 import math
+import reprlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
 
@@ -26,9 +27,24 @@ def join(path: str, key: str | int) -> str:
     return f"{path}.{key}" if path else key
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxset = _REPR.maxfrozenset = _REPR.maxdeque = 6
+_REPR.maxdict = 4
+_REPR.maxstring = _REPR.maxother = 60
+_REPR.maxlong = 40
+
+
 def show(value: Any) -> str:
-    """Short representation of a value for an error message."""
-    text = repr(value)
+    """Short representation of a value for an error message.
+
+    Bounded: at most a few items of a list or mapping and a few levels are rendered
+    (a value can be huge, e.g. the shared lists of YAML aliases), then cut to 60 characters.
+    """
+    try:
+        text = _REPR.repr(value)
+    except Exception:  # e.g. an integer too long to print
+        text = f"<{type(value).__name__}>"
     return text if len(text) <= 60 else text[:57] + "..."
 
 

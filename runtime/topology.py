@@ -17,6 +17,9 @@ import numpy as np
 from runtime import schema
 from runtime.errors import MissionError
 
+MAX_GRAPHS = 10_000
+"""Most graphs in a schedule (a cycle counts each repetition)."""
+
 PRESETS = ("ring", "reverse_ring", "bidirectional_line", "complete")
 
 Edge = tuple[int, int]
@@ -170,13 +173,17 @@ def parse_schedule(raw: object, path: str, n: int, duration: float | None = None
             if not isinstance(item, dict) or "at" in item:
                 raise MissionError(schema.join(schema.join(path, "cycle"), k),
                                    "expected a graph {edges | preset | proximity} without 'at'")
-        count = int(math.floor(duration / every + 1e-9)) + 1
+        ratio = duration / every
+        count = int(math.floor(ratio + 1e-9)) + 1 if ratio < MAX_GRAPHS else math.inf
+        if count > MAX_GRAPHS:
+            raise MissionError(schema.join(path, "every"), f"a cycle switching every {every:g} s over "
+                               f"{duration:g} s is {ratio + 1:.3g} graphs, more than {MAX_GRAPHS}")
         expanded = [{**cycle[k % len(cycle)], "at": k * every} for k in range(count)]
         try:
             return parse_schedule(expanded, path, n)
         except MissionError as exc:  # name the cycle entry, not the expanded one
             raise MissionError(path + ".cycle", exc.message) from None
-    items = schema.sequence(raw, path, min_len=1)
+    items = schema.sequence(raw, path, min_len=1, max_len=MAX_GRAPHS)
     times: list[float] = []
     graphs: list[Graph] = []
     for k, item in enumerate(items):
@@ -204,7 +211,7 @@ def parse_schedule(raw: object, path: str, n: int, duration: float | None = None
 
 
 def parse_edges(raw: object, path: str, n: int) -> frozenset[Edge]:
-    edges: set[Edge] = set()
+    edges: dict[Edge, int] = {}
     for k, item in enumerate(schema.sequence(raw, path)):
         p = schema.join(path, k)
         pair = schema.sequence(item, p)
@@ -216,6 +223,8 @@ def parse_edges(raw: object, path: str, n: int) -> frozenset[Edge]:
                 raise MissionError(p, f"robot {v} does not exist (robots.count is {n})")
         if i == j:
             raise MissionError(p, f"self-loop [{j}, {i}] is not an edge")
-        edges.add((j, i))
+        if (j, i) in edges:
+            raise MissionError(p, f"edge [{j}, {i}] is given twice (first as {schema.join(path, edges[j, i])})")
+        edges[j, i] = k
     return frozenset(edges)
 
