@@ -27,6 +27,7 @@ QUICK = (CONFIGS / "quick.yaml").read_text()
 MEMORY = 1 << 30  # address space of a child [bytes]: Python, numpy, scipy and a small mission fit
 FILE_SIZE = 20 << 20  # largest file a child may write [bytes]
 COMMANDS = ("check", "sim", "run")
+SAFETY_TIMEOUT = 300  # [s] only so that a regression cannot hang the suite
 
 
 def edited(**replace: str) -> str:
@@ -57,12 +58,28 @@ def run_limited(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_limits,
                             start_new_session=True)
     try:
-        out, err = proc.communicate(timeout=300)
+        out, err = proc.communicate(timeout=SAFETY_TIMEOUT)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)  # the child and anything it started
+        os.killpg(proc.pid, signal.SIGKILL)  # the child and its process group
         proc.communicate()
         pytest.fail(f"fleet {' '.join(args[:1])} did not answer within the suite's safety timeout")
+    finally:
+        _kill_started_in(cwd)
     return subprocess.CompletedProcess(args, proc.returncode, out, err)
+
+
+def _kill_started_in(where: Path) -> None:
+    """Kill, by PID, any process left behind whose command line names this test's directory
+    (robot agents of a fleet run started by a regression live in their own process groups)."""
+    mark = str(where).encode()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if mark in (entry / "cmdline").read_bytes():
+                os.kill(int(entry.name), signal.SIGKILL)
+        except (OSError, ValueError):
+            pass
 
 
 def assert_one_line(code: int, err: str, field: str, out_dir: Path) -> str:
@@ -176,14 +193,13 @@ def test_tiny_sample_time_is_refused_before_anything_runs(tmp_path: Path, comman
     assert "allow_large" in line
 
 
-@pytest.mark.parametrize("command", ["check", "sim"])
-def test_recording_too_large_names_record_estimates(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                                     command: str) -> None:
+@pytest.mark.parametrize("command", COMMANDS)
+def test_recording_too_large_names_record_estimates(tmp_path: Path, command: str) -> None:
     # 1000 robots recording their full estimates (2000 values each) for 434 ticks: ~18 GB.
     mission = tmp_path / "all.yaml"
     mission.write_text(edited(count="  count: 1000", initial=GRID, duration="duration: 130"))
-    code = main(argv(command, mission, tmp_path / "out"))
-    line = assert_one_line(code, capsys.readouterr().err, "record.estimates", tmp_path / "out")
+    res = run_limited(argv(command, mission, tmp_path / "out"), tmp_path)
+    line = assert_one_line(res.returncode, res.stderr, "record.estimates", tmp_path / "out")
     assert "GB" in line
 
 
@@ -236,7 +252,7 @@ def test_duration_in_exponent_form_is_a_number(tmp_path: Path, capsys: pytest.Ca
 @pytest.mark.parametrize(("edit", "field"), [
     ({"name": "name: ../../x\nfleet: ok"}, "name"),
     ({"name": "name: ok\nfleet: ../x"}, "fleet"),
-    ({"name": "name: /etc/x\nfleet: ok"}, "name"),
+    ({"name": "name: sub/../../../x\nfleet: ok"}, "name"),
     ({"name": "name: .hidden\nfleet: ok"}, "name"),
     ({"name": "name: a b"}, "name"),
     ({"name": "name: " + "x" * 65}, "name"),
