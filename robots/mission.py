@@ -40,6 +40,9 @@ MAX_TICKS = 1_000_000
 MAX_RECORD_BYTES = 1e9
 """Largest estimated recording (run.mcap) without ``allow_large: true``: the summary and
 the figures read a whole recording into memory."""
+MAX_FAULTS = 1000
+"""Longest ``faults``, ``network.partitions`` and ``network.links`` lists (``fleet check``
+of 1000 stalls takes about 5 s; its cost grows with the square of the count)."""
 # Recording cost, measured with fleet sim (docs/missions.md): about 1000 bytes per robot
 # and tick (its state, the fleet metrics and reference, its link counters), 20 bytes per
 # recorded estimate value, and about 800 more per robot and tick with a unicycle plant.
@@ -207,10 +210,12 @@ def parse(raw: Any, source: str = "") -> Mission:
     link_timeout = net_raw.get("link_timeout")
     if link_timeout is not None:
         link_timeout = schema.number(link_timeout, "network.link_timeout", lo=0.0, lo_open=True)
+    _bounded_list(net_raw.get("partitions"), "network.partitions")
+    _bounded_list(net_raw.get("links"), "network.links")
     network_faults = parse_network_faults(
         {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout")} or None, "network", n)
 
-    robot_faults = parse_robot_faults(root.get("faults", None), "faults", n, duration)
+    robot_faults = parse_robot_faults(_bounded_list(root.get("faults", None), "faults"), "faults", n, duration)
     root.done()
 
     return Mission(
@@ -229,6 +234,13 @@ def _safe_name(root: schema.Section, key: str, default: Any) -> str:
         raise schema.fail(key, "a name of letters, digits, '.', '_' or '-' that starts with a letter or "
                           "digit, at most 64 characters", value)
     return value
+
+
+def _bounded_list(raw: Any, path: str) -> Any:
+    """Fault schedules: fleet check compares every interval with every fault (quadratic)."""
+    if isinstance(raw, list) and len(raw) > MAX_FAULTS:
+        raise MissionError(path, f"expected a list of at most {MAX_FAULTS} items, got {len(raw)}")
+    return raw
 
 
 def _robot_count(robots: schema.Section) -> int:

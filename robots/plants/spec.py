@@ -39,6 +39,9 @@ from runtime import schema
 from runtime.errors import MissionError
 from runtime.plant import Plant
 
+MIN_LASER_PERIOD = KheperaIII.fine_step
+"""Shortest ``plant.laser.period`` [s]: the plant scans at most once per integration step."""
+
 MODELS = ("single_integrator", "unicycle")
 _UNICYCLE_ONLY = ("initial_heading_deg", "arena", "localization", "laser", "avoidance", "odometry")
 
@@ -160,7 +163,8 @@ def parse_plant(raw: Any, path: str = "plant", n_robots: int = 1, dims: int = 2)
     ls.done()
 
     lz = sec.section("laser", {})
-    laser = LaserSpec(period=lz.number("period", URG04LX.period, lo=0.0, lo_open=True),
+    # The plant scans at most once per integration step (10 ms); a shorter period only costs.
+    laser = LaserSpec(period=lz.number("period", URG04LX.period, lo=MIN_LASER_PERIOD),
                       noise_scale=lz.number("noise_scale", 1.0, lo=0.0))
     lz.done()
 

@@ -319,6 +319,21 @@ def test_other_bad_documents(tmp_path: Path, capsys: pytest.CaptureFixture[str],
     assert says in line
 
 
+@pytest.mark.parametrize(("key", "item", "field"), [
+    ("faults", "{at: 1, kind: stall, robot: 1, duration: 0.1}", "faults"),
+    ("partitions", "{window: [1, 2], groups: [[0, 1], [2, 3]]}", "network.partitions"),
+])
+def test_fault_schedules_are_bounded(tmp_path: Path, capsys: pytest.CaptureFixture[str], key: str, item: str,
+                                     field: str) -> None:
+    # fleet check compares every interval with every fault: 2000 stalls took 18 s, 20000 would take half an hour.
+    body = ", ".join([item] * 1001)
+    text = QUICK + (f"faults: [{body}]\n" if key == "faults" else f"network: {{partitions: [{body}]}}\n")
+    mission = tmp_path / "faults.yaml"
+    mission.write_text(text)
+    line = assert_one_line(main(["check", str(mission)]), capsys.readouterr().err, field, tmp_path / "out")
+    assert "at most 1000 items, got 1001" in line
+
+
 def test_topology_cycle_with_too_many_switches(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     mission = tmp_path / "cycle.yaml"
     mission.write_text(QUICK.replace("topology:\n  - {at: 0, preset: ring}\n",
