@@ -79,7 +79,7 @@ class _BoundedComposer(Composer):
         if isinstance(parent, SequenceNode) and isinstance(index, int):
             self._path.append(index)
         elif isinstance(parent, MappingNode) and index is not None:
-            self._path.append(str(index.value) if isinstance(index, ScalarNode) else "?")
+            self._path.append(_key_text(index))
         else:
             pushed = False
         self._depth += 1
@@ -117,7 +117,7 @@ class _BoundedComposer(Composer):
                 if isinstance(k, ScalarNode) and k.tag != _MERGE:
                     line = k.start_mark.line + 1
                     if (k.tag, k.value) in seen:
-                        raise MissionError(schema.join(self._where(), str(k.value)),
+                        raise MissionError(schema.join(self._where(), _key_text(k)),
                                            f"given twice in one mapping (lines {seen[k.tag, k.value]} and {line})")
                     seen[k.tag, k.value] = line
         if size > MAX_NODES:
@@ -126,9 +126,18 @@ class _BoundedComposer(Composer):
         self._sizes[id(node)] = size
 
 
-def _loader_class() -> type:
-    ns = {"__doc__": "Safe YAML loader with the bounds of this module."}
-    if getattr(yaml, "__with_libyaml__", False):
+def _key_text(node: Node) -> str:
+    """A mapping key as a field path segment (bounded: a key can be any scalar)."""
+    if not isinstance(node, ScalarNode):
+        return "?"
+    text = str(node.value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def loader_class(libyaml: bool) -> type:
+    """The loader: libyaml's parser (about 5 times faster) or PyYAML's, then this composer."""
+    ns: dict[str, Any] = {"__doc__": "Safe YAML loader with the bounds of this module."}
+    if libyaml:
         from yaml._yaml import CParser
 
         def init(self: Any, stream: str) -> None:
@@ -155,7 +164,7 @@ def _loader_class() -> type:
     return type("MissionLoader", (Reader, Scanner, Parser, _BoundedComposer, SafeConstructor, _Resolver), ns)
 
 
-MissionLoader = _loader_class()
+MissionLoader = loader_class(bool(getattr(yaml, "__with_libyaml__", False)))
 
 
 def safe_load(text: str) -> Any:

@@ -130,6 +130,17 @@ def test_the_loader_refuses_an_alias_bomb_after_a_bounded_number_of_values() -> 
     assert len(counted) < 200
 
 
+@pytest.mark.parametrize("libyaml", [True, False])
+def test_both_loaders_bound_aliases_and_read_yaml12_floats(libyaml: bool) -> None:
+    if libyaml and not yaml.__with_libyaml__:
+        pytest.skip("PyYAML without libyaml")
+    cls = missionfile.loader_class(libyaml)
+    loader = cls("a: 1e9\nb: &b [1, 2]\nc: *b\nd: {<<: {x: 1}, y: 2}\n")
+    assert loader.get_single_data() == {"a": 1e9, "b": [1, 2], "c": [1, 2], "d": {"x": 1, "y": 2}}
+    with pytest.raises(MissionError, match="aliases"):
+        cls(f"seed: {bomb()}\n").get_single_data()
+
+
 def test_anchors_and_merge_keys_of_real_missions_still_load(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     text = edited(topology="topology:\n  - &first {at: 0, preset: ring}\n  - &later {at: 5, preset: reverse_ring}\n"
                            "  - {<<: *later, at: 10}\n  - {<<: *first, at: 12}")
