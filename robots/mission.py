@@ -10,7 +10,6 @@ from __future__ import annotations
 import copy
 import functools
 import math
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,9 +27,6 @@ from runtime.topology import Schedule, parse_schedule
 
 LAWS = ("unsaturated", "saturated", "scaled")
 
-NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
-"""``name`` and ``fleet``: they become a directory name (``runs/<name>-<time>``) and a
-segment of every Zenoh key (``fleet/<fleet>/...``)."""
 MAX_ROBOTS = 1000
 """Largest ``robots.count``: the per-robot tick was measured up to N = 1000 (docs/benchmarks.md);
 every robot keeps an N x n estimate of the whole team, so ``fleet sim`` holds N x N x n
@@ -229,11 +225,8 @@ def parse(raw: Any, source: str = "") -> Mission:
 
 
 def _safe_name(root: schema.Section, key: str, default: Any) -> str:
-    value = root.get(key, default)
-    if not isinstance(value, str) or NAME_PATTERN.fullmatch(value) is None:
-        raise schema.fail(key, "a name of letters, digits, '.', '_' or '-' that starts with a letter or "
-                          "digit, at most 64 characters", value)
-    return value
+    # ``name`` becomes a directory (runs/<name>-<time>), ``fleet`` a Zenoh key chunk (fleet/<fleet>/...).
+    return schema.safe_name(root.get(key, default), key)
 
 
 def _bounded_list(raw: Any, path: str) -> Any:

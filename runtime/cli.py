@@ -60,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("agent", help="run one robot (normally started by fleet run)")
     a.add_argument("--mission", type=Path, help="the mission file (or give --fleet to fetch it from the launcher)")
-    a.add_argument("--fleet", help="fleet id: fetch the mission from its launcher over Zenoh")
+    a.add_argument("--fleet", type=_fleet_id, help="fleet id: fetch the mission from its launcher over Zenoh")
     a.add_argument("--mission-sha256", help="refuse a fetched mission with another SHA-256")
     a.add_argument("--sync-clock", action="store_true",
                    help="correct tick deadlines by the clock offset measured against the launcher")
@@ -101,7 +101,7 @@ def _security_args(p: argparse.ArgumentParser, *, router: bool = False) -> None:
     if router:
         g.add_argument("--dictionary-file", type=Path, help="user:password dictionary of the clients")
         g.add_argument("--acl", action="store_true", help="access control: each robot may publish only its own keys")
-        g.add_argument("--fleet", help="the fleet id the access rules are for")
+        g.add_argument("--fleet", type=_fleet_id, help="the fleet id the access rules are for")
         g.add_argument("--robots", type=int, help="the number of robots the access rules are for")
     else:
         g.add_argument("--user", help="username for user/password authentication")
@@ -115,6 +115,14 @@ def _security_spec(a: argparse.Namespace) -> Any:
                         user=getattr(a, "user", None), password_file=getattr(a, "password_file", None),
                         dictionary_file=getattr(a, "dictionary_file", None), acl=getattr(a, "acl", False))
     return spec if spec.enabled else None
+
+
+def _fleet_id(text: str) -> str:
+    from runtime.schema import NAME_PATTERN, NAME_RULE
+
+    if NAME_PATTERN.fullmatch(text) is None:
+        raise argparse.ArgumentTypeError(f"expected {NAME_RULE}, got {text[:64]!r}")
+    return text
 
 
 def _ids(text: str) -> tuple[int, ...]:

@@ -9,6 +9,7 @@ Unknown keys are errors.
 from __future__ import annotations
 
 import math
+import re
 import reprlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
@@ -18,6 +19,11 @@ from runtime.errors import MissionError
 T = TypeVar("T")
 
 _MISSING = object()
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+"""Names that become a path segment or a Zenoh key chunk (a mission's ``name``, a fleet id):
+1-64 letters, digits, '.', '_' or '-', starting with a letter or digit."""
+NAME_RULE = "a name of letters, digits, '.', '_' or '-' that starts with a letter or digit, at most 64 characters"
 
 
 def join(path: str, key: str | int) -> str:
@@ -120,6 +126,13 @@ class Section:
                 join(self.path, str(unknown[0])),
                 "unknown field" + (f" (known here: {', '.join(known)})" if known else ""),
             )
+
+
+def safe_name(value: Any, path: str) -> str:
+    """A :data:`NAME_PATTERN` name, or MissionError naming ``path``."""
+    if not isinstance(value, str) or NAME_PATTERN.fullmatch(value) is None:
+        raise fail(path, NAME_RULE, value)
+    return value
 
 
 def number(value: Any, path: str, *, lo: float | None = None, hi: float | None = None,

@@ -384,3 +384,11 @@ def test_bundled_campaigns_generate_valid_missions(path: str) -> None:
     from runtime import campaign
 
     assert campaign.prepare(campaign.load_campaign(CONFIGS / "campaigns" / path))
+
+
+@pytest.mark.parametrize("argv_", [["agent", "--fleet", "../x", "--id", "0"],
+                                   ["router", "--fleet", "a/*", "--robots", "3"]])
+def test_fleet_id_on_the_command_line_is_a_safe_name(argv_: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    # The id becomes a Zenoh key chunk (fleet/<id>/...); refused before any session opens.
+    assert main(argv_) == 2
+    assert "argument --fleet: expected a name of letters" in capsys.readouterr().err.strip().splitlines()[-1]
