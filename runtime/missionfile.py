@@ -203,6 +203,9 @@ def parse_yaml(text: str, source: str) -> dict[str, Any]:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = str(getattr(exc, "problem", "") or "")
+        if problem:  # it may quote the document (an unknown tag): bounded
+            where += ": " + (problem if len(problem) <= 100 else problem[:97] + "...")
         raise MissionError("", f"{p}: not valid YAML{where}") from None
     except RecursionError:
         raise MissionError("", f"{p}: nested too deeply") from None

@@ -345,6 +345,20 @@ def test_fault_schedules_are_bounded(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "at most 1000 items, got 1001" in line
 
 
+def test_invalid_yaml_says_where_and_what(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    mission = tmp_path / "deep.yaml"
+    mission.write_text(edited(seed="seed: " + "[" * 5000 + "]" * 5000))  # libyaml stops at 1000 levels
+    assert main(["check", str(mission)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert "not valid YAML at line 4, column" in err
+    mission.write_text(edited(seed="seed: !!python/object:" + "x" * 5000 + " 1"))
+    assert main(["check", str(mission)]) == 2
+    err = capsys.readouterr().err
+    assert "could not determine a constructor" in err
+    assert len(err) < 400
+
+
 def test_topology_cycle_with_too_many_switches(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     mission = tmp_path / "cycle.yaml"
     mission.write_text(QUICK.replace("topology:\n  - {at: 0, preset: ring}\n",
