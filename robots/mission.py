@@ -242,9 +242,9 @@ def _robot_count(robots: schema.Section) -> int:
         # fleet sim holds every robot's N x n estimate (and fleet check N x N matrices).
         dims = robots.raw.get("dims", 2)
         state = float(n) * n * (dims if dims in (2, 3) else 2) * 8
-        raise MissionError(robots.path_of("count"), f"expected an integer <= {MAX_ROBOTS}, got {n}: every robot "
-                           f"estimates the whole team, so {n} robots hold N x N x n values ({_bytes(state)} "
-                           "in fleet sim)")
+        raise MissionError(robots.path_of("count"), f"expected an integer <= {MAX_ROBOTS} (the largest fleet "
+                           f"measured), got {n}: every robot estimates the whole team, so fleet sim would hold "
+                           f"N x N x n = {state / 8:.3g} values ({_bytes(state)})")
     return n
 
 
