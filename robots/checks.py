@@ -129,11 +129,14 @@ def _input_lines(m: Mission) -> list[str]:
     if m.law.kind == "unsaturated":
         return ["inputs: unsaturated law (eq. 18-20), no bound"]
     peak = 0.0
-    for t in _grid(m.duration, m.sample_time):
+    grid = _grid(m.duration, m.sample_time)
+    for t in grid:
         ref = m.reference.sample(float(t))
         peak = max(peak, float(np.max(formation.saturated_bound(m.law, ref, m.n_robots, m.dims))))
+    step = float(grid[1] - grid[0]) if len(grid) > 1 else 0.0
+    sampled = f" (sampled every {step:.3g} s)" if step > min(m.sample_time, 0.1) * (1 + 1e-9) else ""
     if m.law.kind == "saturated":
-        return [f"inputs: saturated law (eq. 33-35), ||u_i|| <= {peak:.4g} m/s over the mission "
+        return [f"inputs: saturated law (eq. 33-35), ||u_i|| <= {peak:.4g} m/s over the mission{sampled} "
                 "(honest bound: sqrt(dim) per component-wise tanh)"]
     return [f"inputs: scaled law (eq. 46) with sf1 = {m.law.sf1:.4g}, sf2 = {m.law.sf2:.4g} m/s: "
-            f"||u_i|| <= {peak:.4g} m/s (max_speed {m.max_speed:g} m/s)"]
+            f"||u_i|| <= {peak:.4g} m/s (max_speed {m.max_speed:g} m/s){sampled}"]

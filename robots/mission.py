@@ -292,9 +292,14 @@ def _initial_positions(robots: schema.Section, n: int, dims: int) -> np.ndarray:
     return np.array([schema.vector(v, schema.join(path, k), dims) for k, v in enumerate(items)])
 
 
+MAX_GRID = 100_000
+"""Most reference samples ``fleet check`` takes for the input bound (about 50 µs each)."""
+
+
 @functools.lru_cache(maxsize=32)
 def _grid(duration: float, T: float) -> np.ndarray:
-    return np.arange(0.0, duration + T, min(T, 0.1))
+    """Sample times over the mission: every min(T, 0.1) s, coarser if that is more than MAX_GRID."""
+    return np.arange(0.0, duration + T, max(min(T, 0.1), (duration + T) / MAX_GRID))
 
 
 def scale_headroom(reference: Any, n: int, dims: int, duration: float, T: float, max_speed: float) -> float:

@@ -228,6 +228,16 @@ def test_allow_large_lets_a_large_run_through_and_check_warns(tmp_path: Path,
     assert "sample_time: " in capsys.readouterr().err
 
 
+def test_check_of_a_long_saturated_mission_samples_a_bounded_grid(tmp_path: Path) -> None:
+    # 200001 ticks of 100 s: the input bound used to sample the reference every 0.1 s (2e8 times, 1.6 GB).
+    mission = tmp_path / "long.yaml"
+    mission.write_text(edited(sample_time="sample_time: 100", duration="duration: 2.0e7",
+                              control="control: {law: saturated}"))
+    res = run_limited(["check", str(mission)], tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "over the mission (sampled every 200 s)" in res.stdout
+
+
 def test_check_reports_the_run_size(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check", str(CONFIGS / "experiment1.yaml")]) == 0
     assert "run size: 434 ticks x 5 robots, recording about 2.6 MB" in capsys.readouterr().out
