@@ -10,11 +10,14 @@ conservative: not meeting them is a warning, not an error.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from robots import analysis, formation
 from robots.mission import MAX_RECORD_BYTES, MAX_TICKS, Mission, _bytes, _grid
 from runtime.app import CheckReport
+from runtime.topology import Graph
 
 
 def check(mission: Mission) -> CheckReport:
@@ -25,7 +28,7 @@ def check(mission: Mission) -> CheckReport:
         f"duration {m.duration:g} s ({m.n_ticks} ticks), law {m.law.kind}, "
         f"gains k_o={m.gains.observer:g} k_1c={m.gains.centroid:g} k_2c={m.gains.formation:g}")
     intervals = m.topology.intervals(m.duration)
-    reports = analysis.analyse_schedule(intervals, m.gains, m.sample_time, m.dims, m.law.kind)
+    reports = _analyse_distinct(intervals, m)
     rep.lines.extend(analysis.format_report(reports))
     for k, ((t0, t1, g), r) in enumerate(zip(intervals, reports, strict=True)):
         named = "" if g.name.startswith("topology[") else f" ({g.name})"
@@ -67,6 +70,19 @@ def check(mission: Mission) -> CheckReport:
     return rep
 
 
+def _analyse_distinct(intervals: list[tuple[float, float, Graph]], m: Mission) -> list[analysis.GraphReport]:
+    """``analysis.analyse_schedule`` once per distinct graph (a cycle repeats a few graphs many
+    times; at N = 1000 one analysis takes seconds), then one report per interval."""
+    first: dict[tuple[frozenset[tuple[int, int]], float | None], int] = {}
+    distinct: list[tuple[float, float, Graph]] = []
+    for t0, t1, g in intervals:
+        if first.setdefault((g.edges, g.proximity), len(distinct)) == len(distinct):
+            distinct.append((t0, t1, g))
+    base = analysis.analyse_schedule(distinct, m.gains, m.sample_time, m.dims, m.law.kind)
+    return [dataclasses.replace(base[first[g.edges, g.proximity]], index=k, name=g.name, start=float(t0),
+                                end=float(t1)) for k, (t0, t1, g) in enumerate(intervals)]
+
+
 def assumption_violations(m: Mission) -> list[tuple[float, float, str]]:
     """Intervals in which the graph actually available is not strongly connected, or not
     balanced while the topology switches (section 6), counting partitions and robots whose
@@ -103,7 +119,6 @@ def assumption_violations(m: Mission) -> list[tuple[float, float, str]]:
             reasons.append(f"robot{'s' if len(down) > 1 else ''} {sorted(down)} not running")
         if len(edges) < len(g.edges) - sum(1 for j, i in g.edges if j in down or i in down):
             reasons.append("a partition cuts links")
-        from runtime.topology import Graph
 
         eff = Graph(m.n_robots, frozenset(edges))
         if not eff.strongly_connected():

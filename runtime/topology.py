@@ -19,6 +19,9 @@ from runtime.errors import MissionError
 
 MAX_GRAPHS = 10_000
 """Most graphs in a schedule (a cycle counts each repetition)."""
+MAX_EDGES = 2_000_000
+"""Most edges the schedule's graphs hold (a preset is held once however often it recurs;
+the complete graph on 1000 robots has 999000)."""
 
 PRESETS = ("ring", "reverse_ring", "bidirectional_line", "complete")
 
@@ -186,6 +189,8 @@ def parse_schedule(raw: object, path: str, n: int, duration: float | None = None
     items = schema.sequence(raw, path, min_len=1, max_len=MAX_GRAPHS)
     times: list[float] = []
     graphs: list[Graph] = []
+    presets: dict[str, Graph] = {}  # one object per preset: a cycle repeats them
+    held = 0  # edges held by the schedule's graph objects
     for k, item in enumerate(items):
         p = schema.join(path, k)
         sec = schema.Section(item, p)
@@ -201,9 +206,16 @@ def parse_schedule(raw: object, path: str, n: int, duration: float | None = None
             graphs.append(Graph(n, frozenset(), f"proximity<{comm_range:g}m", proximity=comm_range))
         elif sec.has("preset"):
             name = sec.choice("preset", PRESETS)
-            graphs.append(Graph(n, preset_edges(name, n), name))
+            if name not in presets:
+                presets[name] = Graph(n, preset_edges(name, n), name)
+                held += len(presets[name].edges)
+            graphs.append(presets[name])
         else:
             graphs.append(Graph(n, parse_edges(sec.get("edges"), schema.join(p, "edges"), n), f"topology[{k}]"))
+            held += len(graphs[-1].edges)
+        if held > MAX_EDGES:
+            raise MissionError(p, f"the schedule's graphs hold more than {MAX_EDGES} edges (a cycle counts "
+                               "explicit edges at each repetition)")
         times.append(at)
         sec.done()
     schema.increasing(times, path)

@@ -377,6 +377,34 @@ def test_topology_cycle_with_too_many_switches(tmp_path: Path, capsys: pytest.Ca
     assert "1.5e+07 graphs" in line
 
 
+def test_a_cycle_holds_each_preset_once_and_bounds_explicit_edges() -> None:
+    from runtime.topology import MAX_EDGES, parse_schedule
+
+    s = parse_schedule({"cycle": [{"preset": "complete"}, {"preset": "ring"}], "every": 1.0}, "topology", 300, 130.0)
+    assert len(s.graphs) == 131
+    assert len({id(g) for g in s.graphs}) == 2  # 65 complete graphs on 300 robots share one object
+    edges = [[j, i] for j in range(300) for i in range(300) if i != j]  # 89700 edges, repeated 66 times
+    with pytest.raises(MissionError, match=f"more than {MAX_EDGES} edges"):
+        parse_schedule({"cycle": [{"edges": edges}, {"preset": "ring"}], "every": 1.0}, "topology", 300, 130.0)
+
+
+def test_check_analyses_each_distinct_graph_once(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    from robots import analysis
+
+    calls: list[int] = []
+    real = analysis.analyse_schedule
+    monkeypatch.setattr(analysis, "analyse_schedule", lambda graphs, *a, **k: calls.append(len(graphs)) or real(graphs, *a, **k))
+    mission = tmp_path / "cycle.yaml"
+    mission.write_text(QUICK.replace("topology:\n  - {at: 0, preset: ring}\n",
+                                     "topology: {cycle: [{preset: ring}, {preset: reverse_ring}], every: 0.01}\n"))
+    assert main(["check", str(mission)]) == 0
+    out = capsys.readouterr().out
+    assert calls == [2]  # not 1501
+    assert "topology[1500] (ring) [15, 15) s" in out
+    assert "topology[1499] (reverse_ring) [14.99, 15) s" in out
+
+
 def test_oversized_file_is_refused_before_parsing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     mission = tmp_path / "huge.yaml"
     mission.write_text(QUICK + "# " + "x" * missionfile.MAX_BYTES + "\n")
