@@ -227,4 +227,6 @@ def load_raw(raw: dict[str, Any], source: str) -> tuple[App, MissionLike]:
     if app_name is not None and not isinstance(app_name, str):
         raise MissionError("app", f"expected an application name, got {schema.show(app_name)}")
     app = load_app(app_name)
+    if not callable(getattr(app, "load_mission", None)):
+        raise MissionError("app", f"{schema.show(app_name)} is not an application (it has no load_mission)")
     return app, app.load_mission(raw, source)

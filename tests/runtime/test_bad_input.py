@@ -331,6 +331,8 @@ def test_duplicate_key_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture
     ({"seed": "seed: 3\n1: 2"}, "1", "unknown field"),
     ({"seed": "seed: 3\nfaults: [{at: -1, kind: kill, robot: 1}]"}, "faults[0].at", "expected a number >= 0"),
     ({"seed": "seed: [" + ", ".join(["0"] * 300_000) + "]"}, "seed", "more than 250000 values"),
+    ({"name": "name: quick\napp: 'os:getcwd'"}, "app", "'os:getcwd' is not an application"),
+    ({"name": "name: !!binary aGVsbG8="}, "name", "expected a name"),
 ])
 def test_other_bad_documents(tmp_path: Path, capsys: pytest.CaptureFixture[str], edit: dict[str, str],
                              field: str, says: str) -> None:
