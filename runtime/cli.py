@@ -171,9 +171,24 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+MAX_LOCAL_ROBOTS = 200
+"""``fleet run``: most robot processes started on one host (about 65-100 MB each; the scale
+measured in docs/benchmarks.md), unless the mission says ``allow_large: true``."""
+
+
+def _check_local_robots(args: argparse.Namespace) -> None:
+    _app, mission = missionfile.load(args.mission)
+    local = len(set(args.only)) if args.only is not None else mission.n_robots
+    if local > MAX_LOCAL_ROBOTS and not getattr(mission, "allow_large", False):
+        raise FleetError(f"robots.count: fleet run would start {local} robot processes on this host, more than "
+                         f"{MAX_LOCAL_ROBOTS} (one process of 65-100 MB per robot): split the fleet over hosts "
+                         "with --only, or use fleet sim")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from runtime.launcher import RunConfig, launch
 
+    _check_local_robots(args)
     result = launch(RunConfig(mission=args.mission, out=args.out, speed=args.speed, only=args.only,
                               listen=args.listen, alive_timeout=args.alive_timeout, progress=args.progress,
                               stagger=args.stagger, fleet_key=auth.load_key(args.fleet_key_file),

@@ -181,6 +181,25 @@ def test_robot_count_beyond_what_the_runtime_can_hold(tmp_path: Path, command: s
     assert "<= 1000" in line
 
 
+@pytest.mark.parametrize("only", [None, ",".join(str(i) for i in range(201))])
+def test_fleet_run_starts_at_most_200_robot_processes_on_one_host(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, only: str | None) -> None:
+    started: list[object] = []
+
+    def no_process(*a: object, **k: object) -> None:
+        started.append(a)
+        raise RuntimeError("the test refuses to start a process")
+
+    monkeypatch.setattr(subprocess, "Popen", no_process)
+    mission = tmp_path / "m.yaml"
+    mission.write_text(edited(count="  count: 250", initial=GRID, duration="duration: 3") +
+                       "record: {estimates: none}\n")
+    args = ["run", str(mission), "--out", str(tmp_path / "out"), "--no-progress"] + (["--only", only] if only else [])
+    line = assert_one_line(main(args), capsys.readouterr().err, "robots.count", tmp_path / "out")
+    assert "would start 250 robot processes" in line if only is None else "would start 201" in line
+    assert started == []
+
+
 def test_largest_robot_count_loads(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     raw = yaml.safe_load(QUICK)
     raw["robots"] = {"count": 1000, "dims": 3}
