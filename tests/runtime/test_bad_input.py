@@ -71,7 +71,7 @@ def run_limited(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
 def _kill_started_in(where: Path) -> None:
     """Kill, by PID, any process left behind whose command line names this test's directory
     (robot agents of a fleet run started by a regression live in their own process groups)."""
-    mark = str(where).encode()
+    mark = (str(where).rstrip("/") + "/").encode()  # test_x1/ is not a prefix of test_x10/
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit() or int(entry.name) == os.getpid():
             continue
@@ -196,11 +196,11 @@ def test_fleet_run_starts_at_most_200_robot_processes_on_one_host(
                        "record: {estimates: none}\n")
     args = ["run", str(mission), "--out", str(tmp_path / "out"), "--no-progress"] + (["--only", only] if only else [])
     line = assert_one_line(main(args), capsys.readouterr().err, "robots.count", tmp_path / "out")
-    assert "would start 250 robot processes" in line if only is None else "would start 201" in line
+    assert f"would start {250 if only is None else 201} robot processes on this host" in line
     assert started == []
 
 
-def test_largest_robot_count_loads(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_largest_robot_count_loads() -> None:
     raw = yaml.safe_load(QUICK)
     raw["robots"] = {"count": 1000, "dims": 3}
     raw["centroid"]["path"] = {"kind": "line", "from": [0.5, 0.5, 0.0], "to": [1.5, 0.5, 0.0]}
