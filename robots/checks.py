@@ -10,11 +10,14 @@ conservative: not meeting them is a warning, not an error.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from robots import analysis, formation
-from robots.mission import Mission, _grid
+from robots.mission import MAX_RECORD_BYTES, MAX_TICKS, Mission, _bytes, _grid
 from runtime.app import CheckReport
+from runtime.topology import Graph
 
 
 def check(mission: Mission) -> CheckReport:
@@ -25,7 +28,7 @@ def check(mission: Mission) -> CheckReport:
         f"duration {m.duration:g} s ({m.n_ticks} ticks), law {m.law.kind}, "
         f"gains k_o={m.gains.observer:g} k_1c={m.gains.centroid:g} k_2c={m.gains.formation:g}")
     intervals = m.topology.intervals(m.duration)
-    reports = analysis.analyse_schedule(intervals, m.gains, m.sample_time, m.dims, m.law.kind)
+    reports = _analyse_distinct(intervals, m)
     rep.lines.extend(analysis.format_report(reports))
     for k, ((t0, t1, g), r) in enumerate(zip(intervals, reports, strict=True)):
         named = "" if g.name.startswith("topology[") else f" ({g.name})"
@@ -58,7 +61,26 @@ def check(mission: Mission) -> CheckReport:
         rep.lines.append("network faults are injected (loss, delay, partitions): see summary.json 'network' "
                          "for what was measured")
     rep.lines.extend(_input_lines(m))
+    rep.lines.append(f"run size: {m.n_ticks} ticks x {m.n_robots} robots, recording about "
+                     f"{_bytes(m.record_bytes)} (record.estimates: {m.record.estimates})")
+    if m.n_ticks > MAX_TICKS or m.record_bytes > MAX_RECORD_BYTES:
+        rep.warnings.append(f"allow_large: the run is beyond the bounds of a mission ({MAX_TICKS} ticks, "
+                            f"a recording of {_bytes(MAX_RECORD_BYTES)}); the summary at the end of a run reads "
+                            "the whole recording into memory")
     return rep
+
+
+def _analyse_distinct(intervals: list[tuple[float, float, Graph]], m: Mission) -> list[analysis.GraphReport]:
+    """``analysis.analyse_schedule`` once per distinct graph (a cycle repeats a few graphs many
+    times; at N = 1000 one analysis takes seconds), then one report per interval."""
+    first: dict[tuple[frozenset[tuple[int, int]], float | None], int] = {}
+    distinct: list[tuple[float, float, Graph]] = []
+    for t0, t1, g in intervals:
+        if first.setdefault((g.edges, g.proximity), len(distinct)) == len(distinct):
+            distinct.append((t0, t1, g))
+    base = analysis.analyse_schedule(distinct, m.gains, m.sample_time, m.dims, m.law.kind)
+    return [dataclasses.replace(base[first[g.edges, g.proximity]], index=k, name=g.name, start=float(t0),
+                                end=float(t1)) for k, (t0, t1, g) in enumerate(intervals)]
 
 
 def assumption_violations(m: Mission) -> list[tuple[float, float, str]]:
@@ -97,7 +119,6 @@ def assumption_violations(m: Mission) -> list[tuple[float, float, str]]:
             reasons.append(f"robot{'s' if len(down) > 1 else ''} {sorted(down)} not running")
         if len(edges) < len(g.edges) - sum(1 for j, i in g.edges if j in down or i in down):
             reasons.append("a partition cuts links")
-        from runtime.topology import Graph
 
         eff = Graph(m.n_robots, frozenset(edges))
         if not eff.strongly_connected():
@@ -123,11 +144,14 @@ def _input_lines(m: Mission) -> list[str]:
     if m.law.kind == "unsaturated":
         return ["inputs: unsaturated law (eq. 18-20), no bound"]
     peak = 0.0
-    for t in _grid(m.duration, m.sample_time):
+    grid = _grid(m.duration, m.sample_time)
+    for t in grid:
         ref = m.reference.sample(float(t))
         peak = max(peak, float(np.max(formation.saturated_bound(m.law, ref, m.n_robots, m.dims))))
+    step = float(grid[1] - grid[0]) if len(grid) > 1 else 0.0
+    sampled = f" (sampled every {step:.3g} s)" if step > min(m.sample_time, 0.1) * (1 + 1e-9) else ""
     if m.law.kind == "saturated":
-        return [f"inputs: saturated law (eq. 33-35), ||u_i|| <= {peak:.4g} m/s over the mission "
+        return [f"inputs: saturated law (eq. 33-35), ||u_i|| <= {peak:.4g} m/s over the mission{sampled} "
                 "(honest bound: sqrt(dim) per component-wise tanh)"]
     return [f"inputs: scaled law (eq. 46) with sf1 = {m.law.sf1:.4g}, sf2 = {m.law.sf2:.4g} m/s: "
-            f"||u_i|| <= {peak:.4g} m/s (max_speed {m.max_speed:g} m/s)"]
+            f"||u_i|| <= {peak:.4g} m/s (max_speed {m.max_speed:g} m/s){sampled}"]

@@ -64,7 +64,7 @@ def _parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("agent", help="run one robot (normally started by fleet run)")
     a.add_argument("--mission", type=Path, help="the mission file (or give --fleet to fetch it from the launcher)")
-    a.add_argument("--fleet", help="fleet id: fetch the mission from its launcher over Zenoh")
+    a.add_argument("--fleet", type=_fleet_id, help="fleet id: fetch the mission from its launcher over Zenoh")
     a.add_argument("--mission-sha256", help="refuse a fetched mission with another SHA-256")
     a.add_argument("--sync-clock", action="store_true",
                    help="correct tick deadlines by the clock offset measured against the launcher")
@@ -109,7 +109,7 @@ def _security_args(p: argparse.ArgumentParser, *, router: bool = False) -> None:
     if router:
         g.add_argument("--dictionary-file", type=Path, help="user:password dictionary of the clients")
         g.add_argument("--acl", action="store_true", help="access control: each robot may publish only its own keys")
-        g.add_argument("--fleet", help="the fleet id the access rules are for")
+        g.add_argument("--fleet", type=_fleet_id, help="the fleet id the access rules are for")
         g.add_argument("--robots", type=int, help="the number of robots the access rules are for")
     else:
         g.add_argument("--user", help="username for user/password authentication")
@@ -123,6 +123,14 @@ def _security_spec(a: argparse.Namespace) -> Any:
                         user=getattr(a, "user", None), password_file=getattr(a, "password_file", None),
                         dictionary_file=getattr(a, "dictionary_file", None), acl=getattr(a, "acl", False))
     return spec if spec.enabled else None
+
+
+def _fleet_id(text: str) -> str:
+    from runtime.schema import NAME_PATTERN, NAME_RULE
+
+    if NAME_PATTERN.fullmatch(text) is None:
+        raise argparse.ArgumentTypeError(f"expected {NAME_RULE}, got {text[:64]!r}")
+    return text
 
 
 def _ids(text: str) -> tuple[int, ...]:
@@ -212,9 +220,24 @@ def _recording_failed(run_dir: Path, mission: Any, why: str) -> int:
     return EXIT_RECORDING
 
 
+MAX_LOCAL_ROBOTS = 200
+"""``fleet run``: most robot processes started on one host (about 65-100 MB each; the scale
+measured in docs/benchmarks.md), unless the mission says ``allow_large: true``."""
+
+
+def _check_local_robots(args: argparse.Namespace) -> None:
+    _app, mission = missionfile.load(args.mission)
+    local = len(set(args.only)) if args.only is not None else mission.n_robots
+    if local > MAX_LOCAL_ROBOTS and not getattr(mission, "allow_large", False):
+        raise FleetError(f"robots.count: fleet run would start {local} robot processes on this host, more than "
+                         f"{MAX_LOCAL_ROBOTS} (one process of 65-100 MB per robot): split the fleet over hosts "
+                         "with --only, or use fleet sim")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from runtime.launcher import RunConfig, launch
 
+    _check_local_robots(args)
     result = launch(RunConfig(mission=args.mission, out=args.out, speed=args.speed, only=args.only,
                               listen=args.listen, alive_timeout=args.alive_timeout, progress=args.progress,
                               stagger=args.stagger, fleet_key=auth.load_key(args.fleet_key_file),

@@ -9,6 +9,8 @@ Unknown keys are errors.
 from __future__ import annotations
 
 import math
+import re
+import reprlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
 
@@ -18,6 +20,11 @@ T = TypeVar("T")
 
 _MISSING = object()
 
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+"""Names that become a path segment or a Zenoh key chunk (a mission's ``name``, a fleet id):
+1-64 letters, digits, '.', '_' or '-', starting with a letter or digit."""
+NAME_RULE = "a name of letters, digits, '.', '_' or '-' that starts with a letter or digit, at most 64 characters"
+
 
 def join(path: str, key: str | int) -> str:
     """Extend a field path with a key (``a.b``) or an index (``a[3]``)."""
@@ -26,9 +33,24 @@ def join(path: str, key: str | int) -> str:
     return f"{path}.{key}" if path else key
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxlist = _REPR.maxtuple = _REPR.maxset = _REPR.maxfrozenset = _REPR.maxdeque = 6
+_REPR.maxdict = 4
+_REPR.maxstring = _REPR.maxother = 60
+_REPR.maxlong = 40
+
+
 def show(value: Any) -> str:
-    """Short representation of a value for an error message."""
-    text = repr(value)
+    """Short representation of a value for an error message.
+
+    Bounded: at most a few items of a list or mapping and a few levels are rendered
+    (a value can be huge, e.g. the shared lists of YAML aliases), then cut to 60 characters.
+    """
+    try:
+        text = _REPR.repr(value)
+    except Exception:  # e.g. an integer too long to print
+        text = f"<{type(value).__name__}>"
     return text if len(text) <= 60 else text[:57] + "..."
 
 
@@ -104,6 +126,13 @@ class Section:
                 join(self.path, str(unknown[0])),
                 "unknown field" + (f" (known here: {', '.join(known)})" if known else ""),
             )
+
+
+def safe_name(value: Any, path: str) -> str:
+    """A :data:`NAME_PATTERN` name, or MissionError naming ``path``."""
+    if not isinstance(value, str) or NAME_PATTERN.fullmatch(value) is None:
+        raise fail(path, NAME_RULE, value)
+    return value
 
 
 def number(value: Any, path: str, *, lo: float | None = None, hi: float | None = None,
