@@ -72,6 +72,7 @@ class Mission:
     topology: Schedule
     max_age: float
     link_timeout: float | None
+    min_usable_ratio: float | None
     plant: PlantSpec
     record: RecordSpec
     robot_faults: RobotFaults
@@ -206,10 +207,13 @@ def parse(raw: Any, source: str = "") -> Mission:
     link_timeout = net_raw.get("link_timeout")
     if link_timeout is not None:
         link_timeout = schema.number(link_timeout, "network.link_timeout", lo=0.0, lo_open=True)
+    min_usable = net_raw.get("min_usable_ratio")
+    if min_usable is not None:
+        min_usable = schema.number(min_usable, "network.min_usable_ratio", lo=0.0, hi=1.0)
     _bounded_list(net_raw.get("partitions"), "network.partitions")
     _bounded_list(net_raw.get("links"), "network.links")
     network_faults = parse_network_faults(
-        {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout")} or None, "network", n)
+        {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout", "min_usable_ratio")} or None, "network", n)
 
     robot_faults = parse_robot_faults(_bounded_list(root.get("faults", None), "faults"), "faults", n, duration)
     root.done()
@@ -218,7 +222,7 @@ def parse(raw: Any, source: str = "") -> Mission:
         name=name, fleet=fleet, seed=seed, n_robots=n, dims=dims, initial=initial,
         sample_time=T, duration=duration, gains=gains, law=law, max_speed=max_speed,
         observer_init=observer_init, reference=reference, topology=topology, max_age=max_age,
-        link_timeout=link_timeout,
+        link_timeout=link_timeout, min_usable_ratio=min_usable,
         plant=plant, record=record, robot_faults=robot_faults, network_faults=network_faults, raw=dict(raw), source=source,
         allow_large=allow_large,
     )

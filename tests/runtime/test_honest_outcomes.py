@@ -220,3 +220,19 @@ def test_an_outage_that_lasts_to_the_end_is_seen(tmp_path: Path) -> None:
     text = "; ".join(outcome["problems"])
     assert "robot 1 ran 10 of" in text
     assert "0->1" in text
+
+
+def test_the_link_threshold_is_the_missions(tmp_path: Path) -> None:
+    from runtime.launcher import _usable_threshold
+
+    def threshold(**network: Any) -> float | None:
+        raw = yaml.safe_load((CONFIGS / "quick.yaml").read_text())
+        raw["network"] = {**(raw.get("network") or {}), **network}
+        p = tmp_path / "m.yaml"
+        p.write_text(yaml.safe_dump(raw))
+        return _usable_threshold(load(p)[1])
+
+    assert threshold() == 0.5
+    assert threshold(loss=0.3) is None  # a loss experiment: judged by the threshold it sets
+    assert threshold(loss=0.3, min_usable_ratio=0.6) == 0.6
+    assert threshold(min_usable_ratio=0.0) == 0.0
