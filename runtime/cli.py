@@ -279,7 +279,8 @@ def outcome_line(what: str, outcome: dict[str, Any], code: int) -> str:
     notes = outcome.get("notes", [])
     if status == "ok":
         tail = f" ({'; '.join(notes)})" if notes else ""
-        return f"{what}: ok{tail}"
+        head = f": {outcome['summary']}" if outcome.get("summary") else ""
+        return f"{what}: ok{head}{tail}"
     also = f" (also: {'; '.join(notes)})" if notes else ""
     return f"{what}: {status.upper()} (exit {code}): " + ("; ".join(problems) or "see above") + also
 

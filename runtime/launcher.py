@@ -668,8 +668,12 @@ class Launcher:
                 problems.append("a robot failed (see the log lines above)")
         else:
             status = "ok"
+        fl = summary.get("fleet", {})
+        usable = fl.get("usable_ratio_min")
+        what = (f"{len(robots)} robots ran every due tick; links usable min "
+                f"{'unknown' if usable is None else format(usable, '.2f')}") if started else ""
         return {"status": status, "exit_code": code, "problems": problems, "notes": notes,
-                "min_usable_ratio": threshold}
+                "min_usable_ratio": threshold, "summary": what}
 
 
 def _usable_threshold(mission: MissionLike) -> float | None:
