@@ -68,7 +68,14 @@ def recovery(run_dir: Path, t: np.ndarray, err: np.ndarray) -> list[dict[str, An
             pre = float(err[before][-1]) if before.any() else float("nan")
             after = np.nonzero((t >= t_back) & (err <= pre))[0]
             at = float(t[after[0]]) if after.size else None
+            # The restarted robot's real first tick: recovery is timed from it, and the part of the
+            # recovery that was the restart itself (process start, resume) is reported apart.
+            ticks = [m["t"] for _, _, m in read_messages(path, topics=[f"/robot/{ev['robot']}/state"])
+                     if m["t"] >= t_back - 1e-9]
+            first = float(ticks[0]) if ticks else None
             out.append({"robot": ev["robot"], "killed_at": t_kill, "restarted_at": t_back,
+                        "first_tick_at": first, "restart_delay": None if first is None else first - t_back,
+                        "recovery_after_first_tick": None if at is None or first is None else max(0.0, at - first),
                         "pre_fault_error": pre, "recovered_at": at,
                         "recovery_time": None if at is None else at - t_back,
                         "peak_after_restart": float(np.nanmax(err[t >= t_back])) if (t >= t_back).any() else None})

@@ -88,6 +88,10 @@ class AgentConfig:
     supervised: bool = False
     """Started by a launcher on this host: standard input is its pipe, and the robot stops as soon
     as that pipe closes (the launcher exited, however it exited)."""
+    standby: bool = False
+    """With ``supervised`` and ``restart``: get ready (imports, session, mission, clock) and wait
+    for the launcher's word ``go`` on standard input before taking the robot over, so that a
+    scheduled restart costs only the resume, not a process start (docs/reliability.md)."""
     launcher_timeout: float | None = LAUNCHER_TIMEOUT_S
     """Not supervised: stop once the launcher's liveliness token has been gone this long [s]
     (None: never). A robot that never saw the launcher does not start anyway."""
@@ -291,12 +295,15 @@ class Agent:
         if self.clock is not None:
             log.info("robot %d: clock offset to the launcher %+.3f ms (round trip %.3f ms, %d rounds)",
                      self.robot_id, 1e3 * self.clock.offset_s, 1e3 * self.clock.rtt_s, self.clock.rounds)
+        fleet = self.mission.fleet
+        # Subscribed before the standby wait: the start repeated meanwhile is there at once.
+        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"))
+        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"))
+        if self.cfg.standby:
+            await self._await_go()
         resume = self._resume_state() if self.cfg.restart else None
         program = self.app.robot(self.mission, self.robot_id, resume=resume)
         self.host = RobotHost(self.mission, program, self._transport, self.incarnation, key=self.cfg.fleet_key)
-        fleet = self.mission.fleet
-        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"))
-        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"))
         if self.cfg.out_dir is not None:
             rec_dir = self.cfg.out_dir / "robots"
             rec_dir.mkdir(parents=True, exist_ok=True)
@@ -311,6 +318,39 @@ class Agent:
         # Liveliness last: once the launcher sees us, every subscription is in place.
         self._token = declare_alive(session, keys.alive_key(fleet, self.robot_id))
         log.info("robot %d alive (incarnation %x)", self.robot_id, self.incarnation)
+
+    async def _await_go(self) -> None:
+        """Standby: block until the launcher writes ``go`` on our standard input (EOF: it is gone)."""
+        import os
+        import sys
+
+        loop = asyncio.get_running_loop()
+        fd = sys.stdin.fileno()
+        got: asyncio.Future[bool] = loop.create_future()
+        buf = bytearray()
+
+        def readable() -> None:
+            try:
+                data = os.read(fd, 64)
+            except BlockingIOError:
+                return
+            except OSError:
+                data = b""
+            buf.extend(data)
+            if (not data or b"\n" in buf) and not got.done():
+                got.set_result(bytes(buf).startswith(b"go"))
+
+        os.set_blocking(fd, False)
+        loop.add_reader(fd, readable)
+        log.info("robot %d: ready, standing by for restart %d", self.robot_id, self.cfg.restart)
+        try:
+            go = await got
+        finally:
+            loop.remove_reader(fd)
+        if not go:
+            self.launcher_gone("its pipe closed while standing by")
+            raise FleetError(f"robot {self.robot_id}: the launcher went away before the restart")
+        log.info("robot %d: taking over (restart %d)", self.robot_id, self.cfg.restart)
 
     async def __aexit__(self, *exc: object) -> None:
         if hasattr(self, "mission"):

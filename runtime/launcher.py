@@ -176,6 +176,8 @@ class Launcher:
         self.hub_down_s = 0.0  # wall time the launcher's session had no hub, in total
         self.lost_robots: dict[int, float] = {}  # robot -> mission time it was lost (not by a fault)
         self.signals = 0
+        self.expect_gone: set[int] = set()
+        self.standby: dict[tuple[int, int], Child] = {}  # (robot, restart) -> a process ready to take over
         self._next_hub_check = 0.0
 
     def say(self, text: str) -> None:
@@ -242,6 +244,7 @@ class Launcher:
                 code = EXIT_FAILED if not self.interrupted else EXIT_INTERRUPTED
                 return self._finish(run_dir, code, started=False)
             self.timing["all_alive_s"] = time.monotonic() - t_launch
+            self._spawn_standbys(mission_file, hub.endpoint, run_dir)
             t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
             start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger, run=self.run_id)
             self.timing["launch_to_start_s"] = self.timing["all_alive_s"] + self.cfg.start_lead
@@ -259,7 +262,8 @@ class Launcher:
                 self.hubproc.close()
         return self._finish(run_dir, code, started=started)
 
-    def _spawn(self, i: int, mission_file: Path, endpoint: str, run_dir: Path, restart: int = 0) -> None:
+    def _spawn(self, i: int, mission_file: Path, endpoint: str, run_dir: Path, restart: int = 0,
+               standby: bool = False) -> None:
         log_path = run_dir / "logs" / (f"robot-{i}-{restart}.log" if restart else f"robot-{i}.log")
         # An agent waits for the start longer than the launcher waits for every robot to be alive.
         argv = agent_command(mission_file, i, endpoint, run_dir, self.cfg.lease_ms,
@@ -269,6 +273,8 @@ class Launcher:
             argv += ["--fleet-key-file", str(self.cfg.fleet_key_file)]
         if restart:
             argv += ["--restart", str(restart)]
+        if standby:
+            argv += ["--standby"]
         argv += ["--supervised"]  # stdin is our pipe: when it closes, the launcher is gone
         with log_path.open("wb") as log:
             proc = subprocess.Popen(
@@ -277,15 +283,31 @@ class Launcher:
                 start_new_session=True,  # Ctrl-C reaches the launcher only; it stops the children
                 env=self._child_env(),
             )
-        if i in self.children:
-            self.retired.append(self.children[i])
-        self.children[i] = Child(i, proc, log_path, restart=restart)
+        child = Child(i, proc, log_path, restart=restart)
+        if standby:
+            self.standby[(i, restart)] = child
+        else:
+            if i in self.children:
+                self.retired.append(self.children[i])
+            self.children[i] = child
         self._write_pids()
+
+    def _spawn_standbys(self, mission_file: Path, endpoint: str, run_dir: Path) -> None:
+        """One process per scheduled restart of a local robot, started now and standing by: at the
+        restart it only resumes the robot's pose, instead of importing and connecting first."""
+        faults = getattr(self.mission, "robot_faults", None)
+        if faults is None:
+            return
+        count: dict[int, int] = {}
+        for f in faults.timed():
+            if f.kind == "restart" and f.robot in self.local:
+                count[f.robot] = count.get(f.robot, 0) + 1
+                self._spawn(f.robot, mission_file, endpoint, run_dir, count[f.robot], standby=True)
 
     def _write_pids(self) -> None:
         if self.run_dir is None or self.hub_endpoint is None:
             return
-        procs = self.retired + list(self.children.values())
+        procs = self.retired + list(self.children.values()) + list(self.standby.values())
         rundir.write_json(self.run_dir / "pids.json", {
             "launcher": os.getpid(), "hub": self.hub_endpoint,
             "hub_pid": self.hubproc.pid if self.hubproc is not None else None,
@@ -451,9 +473,11 @@ class Launcher:
                     alive_now = set(watcher.alive())
                     # After the last tick the robots leave as they should: only earlier is it news.
                     for i in sorted(seen_alive - alive_now) if t_now < m.duration else ():
+                        if i in self.expect_gone or (faults is not None and faults.stalled(i, t_now)):
+                            self.expect_gone.discard(i)
+                            continue  # the mission's own fault, already reported when it was injected
                         self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is gone (its liveliness token was dropped)")
-                        if not (faults is not None and (faults.down(i, t_now) or faults.stalled(i, t_now))):
-                            self.lost_robots.setdefault(i, t_now)
+                        self.lost_robots.setdefault(i, t_now)
                     for i in sorted(alive_now - seen_alive):
                         self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is back")
                         self.lost_robots.pop(i, None)
@@ -511,14 +535,32 @@ class Launcher:
         child = self.children.get(f.robot)
         if f.kind == "kill" and child is not None and child.proc.poll() is None:
             child.killed_on_purpose = True
+            self.expect_gone.add(f.robot)  # its token goes at the lease: not news
             _signal(child.proc, signal.SIGKILL)
             self._fault_event(t_now, "kill", f.robot, f"robot {f.robot} killed (SIGKILL, pid {child.proc.pid})")
         elif f.kind == "restart" and self.mission_file is not None and self.run_dir is not None:
             restarts[f.robot] = restarts.get(f.robot, 0) + 1
-            assert self.hub_endpoint is not None
-            self._spawn(f.robot, self.mission_file, self.hub_endpoint, self.run_dir, restarts[f.robot])
+            ready = self.standby.pop((f.robot, restarts[f.robot]), None)
+            if ready is not None and ready.proc.poll() is None and ready.proc.stdin is not None:
+                try:  # the process standing by takes the robot over: no process start on the way
+                    ready.proc.stdin.write(b"go\n")
+                    ready.proc.stdin.flush()
+                except OSError:
+                    ready = None
+            else:
+                ready = None
+            if ready is not None:
+                if f.robot in self.children:
+                    self.retired.append(self.children[f.robot])
+                self.children[f.robot] = ready
+                self._write_pids()
+                how = "its standby process"
+            else:
+                assert self.hub_endpoint is not None
+                self._spawn(f.robot, self.mission_file, self.hub_endpoint, self.run_dir, restarts[f.robot])
+                how = "a new process"
             self._fault_event(t_now, "restart", f.robot,
-                              f"robot {f.robot} restarted (pid {self.children[f.robot].proc.pid})")
+                              f"robot {f.robot} restarted ({how}, pid {self.children[f.robot].proc.pid})")
         elif f.kind == "stall" and child is not None and child.proc.poll() is None:
             _signal(child.proc, signal.SIGSTOP)
             conts.append((f.at + f.duration, f.robot))
@@ -549,14 +591,17 @@ class Launcher:
                                 stop_payload(self.cfg.fleet_key, self.mission.fleet, self.run_id))
             except Exception:  # the hub may already be unusable; signals follow anyway
                 pass
-        alive = [c for c in self.children.values() if c.proc.poll() is None]
+        for c in self.standby.values():  # never needed (the run ended first): they go quietly
+            c.killed_on_purpose = True
+            _close_pipe(c.proc)
+        alive = [c for c in [*self.children.values(), *self.standby.values()] if c.proc.poll() is None]
         deadline = time.monotonic() + 0.3  # a moment to obey the stop message and exit cleanly
         for c in alive:
             try:
                 c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
-        for c in [*self.retired, *self.children.values()]:
+        for c in [*self.retired, *self.children.values(), *self.standby.values()]:
             _close_pipe(c.proc)  # the agents' own signal that the launcher is gone
         alive = [c for c in alive if c.proc.poll() is None]
         for c in alive:

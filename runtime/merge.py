@@ -267,12 +267,16 @@ class Schedule:
         t = k * self.T
         return f is None or not (f.down(robot, t) or f.stalled(robot, t))
 
-    def restart_ticks(self, robot: int) -> list[int]:
-        """Ticks at which the mission restarts ``robot``."""
+    def restart_times(self, robot: int) -> list[float]:
+        """Mission times at which the mission restarts ``robot``."""
         f = self.faults
         if f is None:
             return []
-        return [int(math.ceil(x.at / self.T - 1e-9)) for x in f.timed() if x.kind == "restart" and x.robot == robot]
+        return [x.at for x in f.timed() if x.kind == "restart" and x.robot == robot]
+
+    def restart_ticks(self, robot: int) -> list[int]:
+        """Ticks at which the mission restarts ``robot`` (the first tick not before it)."""
+        return [int(math.ceil(at / self.T - 1e-9)) for at in self.restart_times(robot)]
 
     def due_ticks(self, robot: int) -> set[int]:
         return {k for k in range(self.n_ticks) if self.up(robot, k)}
@@ -326,14 +330,19 @@ def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, Robo
         missed = sorted(due - ticked)
         # Ticks a restarted process had not yet reached (its start-up), reported apart.
         catch_up = 0
-        for r in sched.restart_ticks(i):
+        restarts = []
+        for r, at in zip(sched.restart_ticks(i), sched.restart_times(i), strict=True):
             after = [k for k in ticked if k >= r]
             first = min(after) if after else n_ticks
             catch_up += sum(1 for k in missed if r <= k < first)
+            # The restarted process's real first tick, and how much mission time the restart took.
+            restarts.append({"scheduled_t": at, "first_tick_t": first * mission.sample_time if after else None,
+                             "delay_s": first * mission.sample_time - at if after else None})
         last = st.last if st is not None else {}
         robots[str(i)] = {
             "ticks": st.ticks if st is not None else 0, "of": n_ticks, "due": len(due),
             "missed_ticks": len(missed) - catch_up, "restart_catch_up_ticks": catch_up,
+            **({"restarts": restarts} if restarts else {}),
             "first_tick": st.first_tick if st is not None else None,
             "last_tick": st.last_tick if st is not None else None,
             "recorded": st is not None and st.ticks > 0,

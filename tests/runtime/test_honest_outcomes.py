@@ -236,3 +236,26 @@ def test_the_link_threshold_is_the_missions(tmp_path: Path) -> None:
     assert threshold(loss=0.3) is None  # a loss experiment: judged by the threshold it sets
     assert threshold(loss=0.3, min_usable_ratio=0.6) == 0.6
     assert threshold(min_usable_ratio=0.0) == 0.0
+
+
+# -- a restart is fast and says when it really ticked ---------------------------------------------
+def test_a_restarted_robot_ticks_at_once_and_the_summary_says_when(tmp_path: Path) -> None:
+    path = mission_file(tmp_path, duration=40.0, name="restart",
+                        faults=[{"at": 15, "kind": "kill", "robot": 2}, {"at": 25, "kind": "restart", "robot": 2}])
+    out = tmp_path / "run"
+    with fleet_process(["run", str(path), "--speed", "5", "--out", str(out), "--no-progress"]) as p:
+        code = p.wait(timeout=180)
+    err = "".join(p.err)
+    assert code == 0, err[-3000:]
+    assert "restarted (its standby process" in err, err[-3000:]
+    assert "robot 2 is gone" not in err  # the mission's own kill is not news
+    summary = json.loads((out / "summary.json").read_text())
+    (restart,) = summary["robots"]["2"]["restarts"]
+    # A process started at the restart needed 11-12 ticks at this speed (0.7 s of wall time);
+    # one standing by takes over within a tick or two. Counted in ticks of the recording.
+    assert restart["delay_s"] is not None
+    assert restart["delay_s"] <= 6 * 0.3 + 1e-9, restart
+    (rec,) = summary["recovery"]
+    assert abs(rec["first_tick_at"] - restart["first_tick_t"]) < 1e-6
+    # From the launcher's own restart event (within a tick of the scheduled time).
+    assert rec["restart_delay"] == pytest.approx(restart["delay_s"], abs=0.3)
