@@ -92,6 +92,8 @@ class AgentConfig:
     """With ``supervised`` and ``restart``: get ready (imports, session, mission, clock) and wait
     for the launcher's word ``go`` on standard input before taking the robot over, so that a
     scheduled restart costs only the resume, not a process start (docs/reliability.md)."""
+    serve: bool = True
+    """Not supervised: at the end, serve the recording until the launcher has fetched it."""
     launcher_timeout: float | None = LAUNCHER_TIMEOUT_S
     """Not supervised: stop once the launcher's liveliness token has been gone this long [s]
     (None: never). A robot that never saw the launcher does not start anyway."""
@@ -357,6 +359,8 @@ class Agent:
             self._write_stats()
         if self._recorder is not None:
             self._recorder.close()
+        if self._should_serve():
+            await self._serve_recordings()
         transport, self._transport = self._transport, None
         if transport is not None:
             token = self._token
@@ -372,6 +376,38 @@ class Agent:
                 log.warning("robot %d: Zenoh session did not close cleanly in time", self.robot_id)
         if hasattr(self, "host"):
             self.host.program.close()
+
+    def _should_serve(self) -> bool:
+        """A robot that is not the launcher's child ran, recorded, and its launcher is still there."""
+        return (not self.cfg.supervised and self.cfg.out_dir is not None and self.start is not None
+                and self._transport is not None and self.stop_reason != "launcher gone" and self.cfg.serve)
+
+    async def _serve_recordings(self) -> None:
+        """Serve robots/robot-<i>* until the launcher has fetched them (runtime/fetch.py)."""
+        from runtime.fetch import SERVE_TIMEOUT_S, RecordingServer
+
+        assert self.cfg.out_dir is not None
+        try:
+            server = RecordingServer(self._transport.session, self.mission.fleet, self.robot_id, self.cfg.out_dir,
+                                     key=self.cfg.fleet_key, run=self.run_id or 0)
+        except Exception as exc:  # unreadable files or a closed session: the copy by hand remains
+            log.warning("robot %d: cannot serve the recording to the launcher: %s", self.robot_id, exc)
+            return
+        log.info("robot %d: serving %d recording files to the launcher", self.robot_id, len(server.data))
+        deadline = time.monotonic() + SERVE_TIMEOUT_S
+        try:
+            while not server.done.is_set() and time.monotonic() < deadline:
+                watch = self._launcher_watch
+                if watch is not None and self._launcher_seen is not None and "launcher" not in watch.alive() \
+                        and time.monotonic() - self._launcher_seen > float(self.cfg.launcher_timeout or 0):
+                    break
+                if watch is not None and "launcher" in watch.alive():
+                    self._launcher_seen = time.monotonic()
+                await asyncio.sleep(0.05)
+        finally:
+            server.close()
+        log.info("robot %d: recording %s", self.robot_id,
+                 "fetched by the launcher" if server.done.is_set() else "not fetched (copy it by hand)")
 
     def _file_name(self, ext: str) -> str:
         suffix = f"-{self.cfg.restart}" if self.cfg.restart else ""

@@ -79,6 +79,8 @@ def _parser() -> argparse.ArgumentParser:
     _security_args(a)
     a.add_argument("--supervised", action="store_true",
                    help="started by fleet run on this host: stop when standard input (its pipe) closes")
+    a.add_argument("--no-serve", dest="serve", action="store_false",
+                   help="at the end, do not serve the recording to the launcher (copy it by hand)")
     a.add_argument("--standby", action="store_true",
                    help="with --supervised --restart: get ready, then wait for 'go' on standard input")
     a.add_argument("--launcher-timeout", type=float, default=3.0,
@@ -296,7 +298,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
                                  restart=args.restart, fleet_key=auth.load_key(args.fleet_key_file),
                                  fleet=args.fleet, mission_sha256=args.mission_sha256,
                                  sync_clock=args.sync_clock, security=_security_spec(args),
-                                 supervised=args.supervised, standby=args.standby,
+                                 supervised=args.supervised, standby=args.standby, serve=args.serve,
                                  launcher_timeout=args.launcher_timeout if args.launcher_timeout > 0 else None))
 
 

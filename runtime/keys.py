@@ -24,3 +24,8 @@ def status_key(fleet: str, robot: int) -> str:
 def launcher_key(fleet: str) -> str:
     """The launcher's liveliness token: robots stop when it is gone (docs/reliability.md)."""
     return f"fleet/{fleet}/ctl/launcher"
+
+
+def recording_key(fleet: str, robot: int) -> str:
+    """Where a robot on another host serves its recording at the end of a run (runtime/fetch.py)."""
+    return f"fleet/{fleet}/rec/{robot}"

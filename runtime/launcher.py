@@ -256,6 +256,8 @@ class Launcher:
             code = self._supervise(hub, start, watcher, status)
         finally:
             self._stop_children(hub)
+            if hub is not None and started:
+                self._fetch_remote(hub)
             if hub is not None:
                 hub.close()
             if self.hubproc is not None:
@@ -325,6 +327,28 @@ class Launcher:
 
         return SecuritySpec.from_dir(self.cfg.certs, identity, mtls=self.cfg.mtls, usrpwd=self.cfg.usrpwd,
                                      acl=self.cfg.acl and identity == "router")  # the router enforces it
+
+    def _fetch_remote(self, hub: Any) -> None:
+        """Bring the recordings of the robots on other hosts into the run directory (runtime/fetch.py)."""
+        from runtime.fetch import fetch_recordings
+
+        remote = [i for i in range(self.mission.n_robots) if i not in self.local]
+        if not remote or self.run_dir is None:
+            return
+        deadline = time.monotonic() + 15.0 + 0.2 * len(remote)
+        got = {}
+        for i in remote:
+            left = max(1.0, deadline - time.monotonic())
+            got[i] = fetch_recordings(hub.session, self.mission.fleet, i, self.run_dir, key=self.cfg.fleet_key,
+                                      run=self.run_id, timeout=left)
+        fetched = [i for i in remote if got[i]]
+        missing = [i for i in remote if not got[i]]
+        if fetched:
+            self.say(f"fleet run: fetched the recordings of remote robots {id_ranges(fetched)}")
+        if missing:
+            self.say(f"fleet run: remote robots {id_ranges(missing)} did not serve their recordings; copy "
+                     f"their robots/robot-<i>* files into {self.run_dir / 'robots'} and run fleet merge")
+        self.timing["fetched_remote"] = len(fetched)
 
     def _hub_spec(self, lease_ms: int) -> dict[str, Any]:
         """What the hub process needs to open the hub (runtime.hubproc)."""

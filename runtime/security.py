@@ -269,7 +269,8 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
     ``F = fleet/<fleet>``:
 
     - robot ``i`` (subject ``robot-i``) may put only on ``F/est/i``, ``F/truth/i``,
-      ``F/status/i`` and declare only the liveliness token ``F/alive/i``;
+      ``F/status/i``, declare only the liveliness token ``F/alive/i``, and answer queries
+      only on ``F/rec/i`` (its recording, fetched by the launcher at the end);
     - every robot and the launcher may subscribe (data and liveliness) to ``F/**``,
       query ``F/ctl/**`` and ``ping_key`` (the hub's diagnostic), and receive
       everything the router forwards on ``F/**`` and ``ping_key``;
@@ -281,7 +282,7 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
 
     ``subjects``: identities by certificate common name (``"cert"``, needs mutual
     TLS), by username (``"user"``) or both at once (``"both"``: a client needs the
-    certificate *and* the username). The rule count is ``2 * robots + 6``.
+    certificate *and* the username). The rule count is ``4 * robots + 6``.
     """
     if not isinstance(robots, int) or robots < 1:
         raise MissionError("robots", f"expected an integer >= 1, got {robots!r}")
@@ -312,9 +313,13 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
         rules.append(_rule(f"{ident}-publish", "ingress", ["put"],
                            [keys.est_key(fleet, i), keys.truth_key(fleet, i), keys.status_key(fleet, i)]))
         rules.append(_rule(f"{ident}-alive", "ingress", ["liveliness_token"], [keys.alive_key(fleet, i)]))
+        # At the end, a robot on another host serves its recording to the launcher (runtime/fetch.py).
+        rules.append(_rule(f"{ident}-serve", "ingress", ["declare_queryable", "reply"], [keys.recording_key(fleet, i)]))
+        rules.append(_rule(f"{ident}-asked", "egress", ["query"], [keys.recording_key(fleet, i)]))
         subj.append(_subject(ident, subjects))
         policies.append({"id": ident, "subjects": [ident],
-                         "rules": [*shared, f"{ident}-publish", f"{ident}-alive"]})
+                         "rules": [*shared, f"{ident}-publish", f"{ident}-alive", f"{ident}-serve",
+                                   f"{ident}-asked"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subj,
             "policies": policies}
 

@@ -319,7 +319,8 @@ def test_with_a_fleet_key_forged_messages_change_nothing_and_are_counted(tmp_pat
 def test_remote_agents_fetch_the_mission_and_measure_their_clock(tmp_path: Path) -> None:
     """Robots 3 and 4 play remote hosts: they get only the fleet id and the hub endpoint,
     fetch the mission over Zenoh (checked by its hash) and measure their clock offset to the
-    launcher; the launcher waits for them, and `fleet merge` rebuilds the run afterwards."""
+    launcher; the launcher waits for them, fetches their recordings from their own run
+    directory at the end (nothing copied by hand), and `fleet merge` rebuilds the same run."""
     import hashlib
 
     port = zenohcfg.free_udp_port()
@@ -337,16 +338,25 @@ def test_remote_agents_fetch_the_mission_and_measure_their_clock(tmp_path: Path)
             remote.append(bad)
             assert bad.wait(timeout=60) == 2
             assert "not the expected" in "".join(bad.err)
+            host_b = tmp_path / "host-b"  # the remote robots' own run directory, as on another host
             for i in (3, 4):
                 remote.append(Proc(["agent", "--fleet", "e1remote", "--id", str(i), "--connect", endpoint,
-                                    "--mission-sha256", digest, "--out", str(out)]))
+                                    "--mission-sha256", digest, "--out", str(host_b)]))
             assert p.wait(timeout=120) == 0, "".join(p.err)
             for proc in remote[1:]:
-                assert proc.wait(timeout=30) == 0, "".join(proc.err)
+                assert proc.wait(timeout=60) == 0, "".join(proc.err)
         finally:
             for proc in remote:
                 proc.kill()
+    # The remote robots served their recordings: the run directory is complete without copying.
+    assert "fetched the recordings of remote robots 3-4" in "".join(p.err)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["fleet"]["robots_recorded"] == 5
+    assert summary["outcome"]["status"] == "ok", summary["outcome"]
     for i in (3, 4):
+        for ext in ("mcap", "json"):
+            name = f"robot-{i}.{ext}"
+            assert (out / "robots" / name).read_bytes() == (host_b / "robots" / name).read_bytes()
         stats = json.loads((out / "robots" / f"robot-{i}.json").read_text())
         assert stats["ticks"] == 101
         clock = stats["clock_offset"]

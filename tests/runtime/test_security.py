@@ -426,7 +426,7 @@ def test_acl_robot_puts_only_its_own_keys(n: int, i: int, j: int, kind: str) -> 
     assert _permits(subs, "fleet/exp/ctl/start")
     assert not _permits(subs, f"fleet/other/est/{j}")
     assert not _permits(subs, "@/x/router")
-    assert len(acl["rules"]) == 2 * n + 6
+    assert len(acl["rules"]) == 4 * n + 6
 
 
 def test_acl_launcher_controls_and_robots_do_not() -> None:
@@ -437,7 +437,8 @@ def test_acl_launcher_controls_and_robots_do_not() -> None:
     for i in range(3):
         r = robot_identity(i)
         assert _permits(_allowed(acl, r, "ingress", "query"), "fleet/exp/ctl/mission")
-        assert not _allowed(acl, r, "ingress", "declare_queryable")
+        # A robot answers queries only on its own recording (fetched by the launcher at the end).
+        assert _allowed(acl, r, "ingress", "declare_queryable") == [f"fleet/exp/rec/{i}"]
         assert not any(_allowed(acl, r, flow, "delete") for flow in ("ingress", "egress"))
     assert {p["id"] for p in acl["policies"]} == {"launcher", "robot-0", "robot-1", "robot-2"}
     assert all(r["permission"] == "allow" for r in acl["rules"])
