@@ -313,7 +313,7 @@ class Agent:
             self._recorder.ensure_channel(AGENT_TICK, {"title": "agent tick", "type": "object"})
             self._recorder.add_metadata("agent", {"robot": str(self.robot_id), "incarnation": str(self.incarnation),
                                                   "mission": self.mission.name, "fleet": fleet})
-        if not self.cfg.supervised and self.cfg.launcher_timeout is not None:
+        if not self.cfg.supervised:  # followed for --launcher-timeout, and while serving the recording
             from runtime.transport.zenoh import AliveWatcher
 
             self._launcher_watch = AliveWatcher(session, keys.launcher_key(fleet).rsplit("/", 1)[0])
@@ -395,14 +395,14 @@ class Agent:
             return
         log.info("robot %d: serving %d recording files to the launcher", self.robot_id, len(server.data))
         deadline = time.monotonic() + SERVE_TIMEOUT_S
+        seen = time.monotonic()  # serve while the launcher can be reached, for at most the timeout
         try:
             while not server.done.is_set() and time.monotonic() < deadline:
                 watch = self._launcher_watch
-                if watch is not None and self._launcher_seen is not None and "launcher" not in watch.alive() \
-                        and time.monotonic() - self._launcher_seen > float(self.cfg.launcher_timeout or 0):
-                    break
                 if watch is not None and "launcher" in watch.alive():
-                    self._launcher_seen = time.monotonic()
+                    seen = time.monotonic()
+                elif time.monotonic() - seen > LAUNCHER_TIMEOUT_S:
+                    break
                 await asyncio.sleep(0.05)
         finally:
             server.close()
@@ -480,7 +480,7 @@ class Agent:
                 self.stop.set()
                 break
         watch = self._launcher_watch
-        if watch is not None and not self.stop.is_set():
+        if watch is not None and self.cfg.launcher_timeout is not None and not self.stop.is_set():
             now = time.monotonic()
             if "launcher" in watch.alive():
                 self._launcher_seen = now
