@@ -55,6 +55,9 @@ EXIT_OK, EXIT_FAILED, EXIT_DATA, EXIT_LAUNCHER_GONE = 0, 1, EXIT_RECORDING, 4
 """An agent's exit codes: done; failed; its recording failed (the robot went on, data were lost);
 it stopped because its launcher was gone (docs/reliability.md)."""
 
+CONNECT_TIMEOUT_MS = 30_000
+"""How long an agent keeps trying to reach its hub at start-up (a busy hub answers late)."""
+
 LAUNCHER_PID_ENV = "FLEET_LAUNCHER_PID"
 """Set by the launcher for its children: the parent a supervised agent must still have."""
 
@@ -263,7 +266,8 @@ class Agent:
             if not self.cfg.connect:
                 raise FleetError("give --connect ENDPOINT or --zenoh-config FILE")
             # A generous connect budget: a busy hub (a large fleet starting) answers late.
-            config = zenohcfg.client_config(list(self.cfg.connect), lease_ms=self.cfg.lease_ms, timeout_ms=30_000)
+            config = zenohcfg.client_config(list(self.cfg.connect), lease_ms=self.cfg.lease_ms,
+                                            timeout_ms=CONNECT_TIMEOUT_MS)
         if self.cfg.security is not None and self.cfg.security.enabled:
             from runtime.security import apply_client_security
 

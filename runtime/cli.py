@@ -101,6 +101,9 @@ def _parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="write the paper's figures for a run directory")
     pl.add_argument("run", type=Path)
     pl.add_argument("--out", type=Path, help="figure directory (default RUN/figures)")
+    h = sub.add_parser("hash", help="the SHA-256 of the resolved mission, as fleet run serves it "
+                                    "(what fleet agent --mission-sha256 checks)")
+    h.add_argument("mission", type=Path)
     return p
 
 
@@ -418,7 +421,20 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"check": cmd_check, "sim": cmd_sim, "run": cmd_run, "agent": cmd_agent, "plot": cmd_plot,
+def cmd_hash(args: argparse.Namespace) -> int:
+    """Print the hash an agent will check, before anything runs: the launcher serves the resolved
+    mission exactly as it writes it into the run directory (mission.yaml)."""
+    import hashlib
+    import tempfile
+
+    _app, mission = missionfile.load(args.mission)
+    with tempfile.TemporaryDirectory() as d:
+        text = rundir.write_mission(Path(d), mission.resolved()).read_bytes()
+    _say(f"{hashlib.sha256(text).hexdigest()}  {args.mission} (fleet {mission.fleet})")
+    return EXIT_OK
+
+
+COMMANDS = {"hash": cmd_hash, "check": cmd_check, "sim": cmd_sim, "run": cmd_run, "agent": cmd_agent, "plot": cmd_plot,
             "campaign": campaign.cmd_campaign, "router": cmd_router, "merge": cmd_merge}
 
 

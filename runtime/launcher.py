@@ -136,6 +136,9 @@ def agent_command(mission_file: Path, robot: int, endpoint: str, out: Path, leas
             "--start-timeout", f"{start_timeout:g}"]
 
 
+ALIVE_TIMEOUT_S, ALIVE_TIMEOUT_PER_ROBOT_S = 30.0, 0.5
+"""How long the launcher waits for every robot to be alive, by default: this plus that per local robot."""
+
 HUB_SILENT_S = 3.0
 """How long the launcher's session may go without its hub before the hub is checked (and replaced
 if a fresh client cannot reach it either)."""
@@ -318,7 +321,7 @@ class Launcher:
         })
 
     def _alive_timeout(self) -> float:
-        return self.cfg.alive_timeout or (30.0 + 0.5 * len(self.local))
+        return self.cfg.alive_timeout or (ALIVE_TIMEOUT_S + ALIVE_TIMEOUT_PER_ROBOT_S * len(self.local))
 
     def _security(self, identity: str) -> Any:
         if self.cfg.certs is None:

@@ -11,6 +11,8 @@ import copy
 import json
 import math
 import signal
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -333,6 +335,10 @@ def test_remote_agents_fetch_the_mission_and_measure_their_clock(tmp_path: Path)
         try:
             wait_until(lambda: (out / "mission.yaml").is_file(), 30, "the resolved mission")
             digest = hashlib.sha256((out / "mission.yaml").read_bytes()).hexdigest()
+            # `fleet hash` tells the operator that hash before anything runs.
+            hashed = subprocess.run([sys.executable, "-m", "runtime", "hash", str(path)], capture_output=True,
+                                    text=True, check=True).stdout.split()[0]
+            assert hashed == digest
             bad = Proc(["agent", "--fleet", "e1remote", "--id", "4", "--connect", endpoint,
                         "--mission-sha256", "0" * 64])
             remote.append(bad)

@@ -1,0 +1,32 @@
+"""Defaults the docs state are the code's own (a changed default fails here until the docs follow)."""
+
+from __future__ import annotations
+
+from runtime import agent, launcher, zenohcfg
+from runtime.hubproc import HUB_LEASE_MS
+from tests.conftest import ROOT
+
+DOCS = ROOT / "docs"
+
+
+def _text(name: str) -> str:
+    return " ".join((DOCS / name).read_text().split())
+
+
+def test_alive_timeout_default_is_documented() -> None:
+    assert (f"`--alive-timeout`, default {launcher.ALIVE_TIMEOUT_S:g} s + "
+            f"{launcher.ALIVE_TIMEOUT_PER_ROBOT_S:g} s per local robot") in _text("deploy.md")
+
+
+def test_transport_settings_table_is_the_code() -> None:
+    text = _text("protocol.md")
+    assert (f"| `connect/timeout_ms` | bounded: {agent.CONNECT_TIMEOUT_MS} for an agent, "
+            f"{zenohcfg.DEFAULT_CONNECT_TIMEOUT_MS} for other clients |") in text
+    assert f"| `transport/link/tx/lease` | {HUB_LEASE_MS} ms for the hub" in text
+    assert launcher.RunConfig(mission=ROOT).lease_ms == HUB_LEASE_MS
+    assert f"| `transport/unicast/open_timeout` | {zenohcfg.OPEN_TIMEOUT_MS} ms for clients |" in text
+
+
+def test_launcher_timeout_default_is_documented() -> None:
+    text = _text("protocol.md") + _text("deploy.md") + _text("reliability.md")
+    assert f"`--launcher-timeout` ({agent.LAUNCHER_TIMEOUT_S:g} s by default" in text
