@@ -20,6 +20,7 @@ time (:func:`close_session`).
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from collections.abc import Callable, Hashable, Iterable, Sequence
@@ -88,8 +89,17 @@ def open_session(config: zenoh.Config, *, timeout: float = 10.0) -> zenoh.Sessio
             abandoned.append(True)
             raise TransportError(f"cannot open {what}: no answer within {timeout:g} s")
     if isinstance(result[0], Exception):
-        raise TransportError(f"cannot open {what}: {result[0]}") from None
+        raise TransportError(f"cannot open {what}: {_explain(str(result[0]))}") from None
     return result[0]
+
+
+def _explain(message: str) -> str:
+    """Zenoh's error without its Rust source locations, with what to check when it timed out."""
+    text = re.sub(r"\s+at /\S+?\.rs:\d+(:\d+)?\.?", "", message).strip()
+    if "Timeout" in text or "Unable to connect" in text:
+        text += (" (nothing answered there in time: is the hub running at that endpoint, and does it speak "
+                 "that protocol? A TLS hub needs tls/ endpoints and --tls-ca; a plain one udp/ or tcp/)")
+    return text
 
 
 def _close_quietly(session: zenoh.Session) -> None:

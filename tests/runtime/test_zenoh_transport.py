@@ -450,3 +450,14 @@ def test_shipped_host_configs_load(name):
 
     config = zenohcfg.config_from_file(ROOT / "configs" / "hosts" / name)
     assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+
+
+def test_an_unreachable_hub_is_explained_without_rust_source_locations() -> None:
+    from runtime.transport.zenoh import _explain
+
+    raw = ("Unable to connect to any of [Single(udp/127.0.0.1:9)]. Timeout! at "
+           "/root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/orchestrator.rs:388.")
+    text = _explain(raw)
+    assert ".rs:" not in text
+    assert "TLS hub needs tls/ endpoints" in text
+    assert text.startswith("Unable to connect to any of [Single(udp/127.0.0.1:9)]. Timeout!")
