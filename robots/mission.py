@@ -16,12 +16,13 @@ from typing import Any
 
 import numpy as np
 
+from robots import fields as _fields  # noqa: F401  (the documented fields)
 from robots import formation, references
 from robots.plants.spec import PlantSpec, check_initial, parse_plant
 from robots.types import ControlLaw, Gains
 from runtime import missionfile, schema
 from runtime.errors import MissionError
-from runtime.faults import NetworkFaults, parse_network_faults
+from runtime.faults import NetworkFaults, check_override_edges, parse_network_faults
 from runtime.robotfaults import RobotFaults, parse_robot_faults
 from runtime.topology import Schedule, parse_schedule
 
@@ -200,20 +201,20 @@ def parse(raw: Any, source: str = "") -> Mission:
 
     topology = parse_schedule(root.get("topology", None), "topology", n, duration)
 
-    net_raw = root.get("network", None) or {}
-    if not isinstance(net_raw, dict):
-        raise schema.fail("network", "a mapping", net_raw)
-    max_age = schema.number(net_raw.get("max_age", 3 * T), "network.max_age", lo=0.0, lo_open=True)
-    link_timeout = net_raw.get("link_timeout")
+    net = root.section("network", {})
+    net_raw = net.raw
+    max_age = net.number("max_age", 3 * T, lo=0.0, lo_open=True)
+    link_timeout = net.get("link_timeout", None)
     if link_timeout is not None:
         link_timeout = schema.number(link_timeout, "network.link_timeout", lo=0.0, lo_open=True)
-    min_usable = net_raw.get("min_usable_ratio")
+    min_usable = net.get("min_usable_ratio", None)
     if min_usable is not None:
         min_usable = schema.number(min_usable, "network.min_usable_ratio", lo=0.0, hi=1.0)
     _bounded_list(net_raw.get("partitions"), "network.partitions")
     _bounded_list(net_raw.get("links"), "network.links")
     network_faults = parse_network_faults(
         {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout", "min_usable_ratio")} or None, "network", n)
+    check_override_edges(net_raw.get("links"), "network.links", topology)
 
     robot_faults = parse_robot_faults(_bounded_list(root.get("faults", None), "faults"), "faults", n, duration)
     root.done()

@@ -36,10 +36,11 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
 from runtime.errors import MissionError
 from runtime.keys import est_key
-from runtime.topology import Edge, parse_edges
+from runtime.topology import Edge, Schedule, parse_edges
 from runtime.transport.base import Subscription, Transport
 
 DROP_REASONS = ("partition", "loss", "burst")
@@ -364,6 +365,25 @@ def _parse_rule(raw: object, path: str, default: LinkModel, n_robots: int) -> Li
     model = _parse_model(sec, default)
     sec.done()
     return LinkRule(model, links, window)
+
+
+def check_override_edges(raw_links: object, path: str, schedule: Schedule) -> None:
+    """Refuse a ``network.links`` override on a link no graph of the schedule has.
+
+    Such a link never carries a message, so the override would change nothing: it is a
+    mistake (a reversed ``[i, j]``, a robot id off by one). ``raw_links`` is the parsed
+    list (already validated); a proximity graph may have any link, so nothing is refused.
+    """
+    if not isinstance(raw_links, list) or any(g.proximity is not None for g in schedule.graphs):
+        return
+    graphs = {id(g): g for g in schedule.graphs}.values()
+    for k, item in enumerate(raw_links):
+        edges = item.get("edges") if isinstance(item, Mapping) else None
+        for m, (j, i) in enumerate(edges or ()):
+            if not any((j, i) in g.edges for g in graphs):
+                raise MissionError(schema.join(schema.join(schema.join(path, k), "edges"), m),
+                                   f"link {j} -> {i} is in no topology graph of the mission (robot {j} never "
+                                   f"sends to {i}), so this override would change nothing")
 
 
 def _parse_partition(raw: object, path: str, n_robots: int) -> Partition:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
 from runtime.errors import MissionError
 

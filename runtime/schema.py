@@ -12,6 +12,7 @@ import math
 import re
 import reprlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from runtime.errors import MissionError
@@ -83,6 +84,7 @@ class Section:
 
     def get(self, key: str, default: Any = _MISSING) -> Any:
         self._used.add(key)
+        noted(join(self.path, key), default)
         if key in self.raw:
             return self.raw[key]
         if default is _MISSING:
@@ -121,11 +123,157 @@ class Section:
     def done(self) -> None:
         unknown = [k for k in self.raw if k not in self._used]
         if unknown:
-            known = sorted(self._used)
+            known = sorted(self._used | documented_keys(self.path))
             raise MissionError(
                 join(self.path, str(unknown[0])),
                 "unknown field" + (f" (known here: {', '.join(known)})" if known else ""),
             )
+
+
+# ----------------------------------------------------------------------------- the field registry
+#
+# Every mission field is declared once, next to the code that parses it, with
+# :func:`document` (``Field(path, type, default, doc, unit)``); docs/missions.md's field
+# reference is generated from these declarations (``python -m robots.docgen``), the
+# ``known here`` list of an unknown-field error comes from them, and every field a
+# :class:`Section` reads is checked against them (:data:`UNDOCUMENTED`, :data:`BAD_DEFAULTS`,
+# tests/runtime/test_docs_schema.py).
+
+
+class _Required:
+    def __repr__(self) -> str:
+        return "REQUIRED"
+
+
+REQUIRED: Any = _Required()
+"""A field's default when it must be given."""
+
+
+@dataclass(frozen=True)
+class Text:
+    """A default the code computes (or that depends on the case), described in words."""
+
+    text: str
+
+
+@dataclass(frozen=True)
+class Field:
+    """One documented field.
+
+    ``path`` is the normalised field path: list items are ``[]`` (``network.links[].window``).
+    ``default`` is the value the parser uses when the field is absent (checked against the
+    parser's own default), :data:`REQUIRED`, or a :class:`Text`. ``when`` names the variant
+    the field belongs to (``kind: arc``, ``model: unicycle``); ``""`` for every variant.
+    """
+
+    path: str
+    type: str
+    default: Any
+    doc: str
+    unit: str = ""
+    when: str = ""
+
+    @property
+    def parent(self) -> str:
+        return parent_of(self.path)
+
+    @property
+    def key(self) -> str:
+        return self.path[len(self.parent):].lstrip(".") if self.parent else self.path
+
+
+@dataclass(frozen=True)
+class DocSection:
+    """A heading of the generated reference: every field under ``path`` not under a deeper section."""
+
+    path: str
+    title: str
+    intro: str = ""
+    order: int = 0
+
+
+FIELDS: dict[str, list[Field]] = {}
+"""Documented fields by normalised path (one per variant), in declaration order."""
+DOC_SECTIONS: dict[str, DocSection] = {}
+ALIASES: dict[str, str] = {}
+"""Section paths read in place of a list item (``formation`` given as one mapping is ``formation[]``)."""
+PARSED: set[str] = set()
+"""Normalised paths of every field a Section has read in this process."""
+UNDOCUMENTED: set[str] = set()
+"""Fields a Section read that no :func:`document` declares (tests require it empty)."""
+BAD_DEFAULTS: dict[str, str] = {}
+"""Fields whose parser default differs from the documented one (tests require it empty)."""
+
+_INDEX = re.compile(r"\[\d+\]")
+
+
+def normalise(path: str) -> str:
+    """``network.links[3].edges[0]`` -> ``network.links[].edges[]``; aliases applied."""
+    out = _INDEX.sub("[]", path)
+    for src, dst in ALIASES.items():  # only below the aliased path: the field itself keeps its name
+        if out.startswith(src + "."):
+            return dst + out[len(src):]
+    return out
+
+
+def parent_of(path: str) -> str:
+    """``a.b[].c`` -> ``a.b[]``; ``a.b[]`` -> ``a.b``; ``a`` -> ``""``."""
+    if path.endswith("[]"):
+        return path[:-2]
+    cut = path.rfind(".")
+    return path[:cut] if cut > 0 else ""
+
+
+def document(*fields: Field) -> None:
+    """Declare fields (one line each, next to their parser)."""
+    for f in fields:
+        same = FIELDS.setdefault(f.path, [])
+        if any(g.when == f.when for g in same):
+            raise ValueError(f"field {f.path} ({f.when or 'every variant'}) is documented twice")
+        same.append(f)
+
+
+def doc_section(path: str, title: str, intro: str = "", order: int = 0) -> None:
+    """Declare a heading of the generated reference (``order`` sorts the headings)."""
+    DOC_SECTIONS[path] = DocSection(path, title, intro, order)
+
+
+def documented_keys(section_path: str) -> set[str]:
+    """Keys documented directly under a section for every variant (for ``known here``)."""
+    base = normalise(section_path)
+    out = set()
+    for path, fs in FIELDS.items():
+        if parent_of(path) == base and any(not f.when for f in fs) and not path.endswith("[]"):
+            out.add(fs[0].key)
+    return out
+
+
+def noted(path: str, default: Any = _MISSING) -> None:
+    """Record that a parser read ``path`` with ``default``; flag it if undocumented or mis-documented."""
+    p = normalise(path)
+    PARSED.add(p)
+    fs = FIELDS.get(p)
+    if not fs:
+        UNDOCUMENTED.add(p)
+        return
+    documented = [f.default for f in fs if not isinstance(f.default, Text)]
+    if not documented:
+        return
+    if default is _MISSING:
+        if REQUIRED not in documented:
+            BAD_DEFAULTS[p] = "required in the code, documented with a default"
+    elif not any(d is not REQUIRED and _same(d, default) for d in documented):
+        BAD_DEFAULTS[p] = f"code default {default!r}, documented {documented!r}"
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, bool) or isinstance(b, bool) or a is None or b is None:
+        return a is b
+    if isinstance(a, int | float) and isinstance(b, int | float):
+        return a == b
+    return type(a) is type(b) and a == b
 
 
 def safe_name(value: Any, path: str) -> str:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
 from runtime.errors import MissionError
 

@@ -1,0 +1,147 @@
+"""Generate the field tables of docs/missions.md from the documented fields.
+
+    python -m runtime.docgen [--check] [--app NAME] [docs/missions.md]
+
+Every field is declared once with :func:`runtime.schema.document` (runtime/fields.py, and the
+application's own, robots/fields.py for the formation app). The document holds one block per
+:func:`runtime.schema.doc_section`::
+
+    <!-- fields: network -->
+    ... (generated: do not edit) ...
+    <!-- end fields -->
+
+and this command rewrites what is between the markers; the prose around them is kept.
+``--check`` rewrites nothing and exits 1 when the file differs from what it would write.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from runtime import fields as _fields  # noqa: F401  (the runtime's documented fields)
+from runtime import schema
+from runtime.app import load_app
+from runtime.errors import FleetError
+
+DEFAULT_DOC = Path(__file__).resolve().parent.parent / "docs" / "missions.md"
+BEGIN = "<!-- fields: {} -->"
+END = "<!-- end fields -->"
+_BLOCK = re.compile(r"<!-- fields: (?P<path>[^ ]*) -->\n(?P<body>.*?)<!-- end fields -->", re.S)
+
+
+def section_of(path: str) -> str:
+    """The declared section a field's table is in: the longest one above it."""
+    best = ""
+    for sec in schema.DOC_SECTIONS:
+        if sec and (path.startswith(sec + ".") or path.startswith(sec + "[")) and len(sec) > len(best):
+            best = sec
+    return best
+
+
+def relative(path: str, section: str) -> str:
+    return path[len(section):].lstrip(".") if section else path
+
+
+def show_default(value: Any) -> str:
+    if value is schema.REQUIRED:
+        return "required"
+    if isinstance(value, schema.Text):
+        return value.text
+    return f"`{_yaml(value)}`"
+
+
+def _yaml(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_yaml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {_yaml(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+def _table(fields: list[schema.Field], section: str) -> list[str]:
+    out = ["| field | type | default | unit | meaning |", "|---|---|---|---|---|"]
+    for f in fields:
+        out.append(f"| `{relative(f.path, section)}` | {f.type} | {show_default(f.default)} | {f.unit} | {f.doc} |")
+    return out
+
+
+def render_section(section: str) -> str:
+    """The generated block of one section: its intro, the fields of every variant, then each variant's."""
+    sec = schema.DOC_SECTIONS[section]
+    fields = [f for fs in schema.FIELDS.values() for f in fs if section_of(f.path) == section]
+    lines: list[str] = []
+    if sec.intro:
+        lines += [sec.intro, ""]
+    common = [f for f in fields if not f.when]
+    if common:
+        lines += _table(common, section)
+    variants = list(dict.fromkeys(f.when for f in fields if f.when))
+    for when in variants:
+        if lines:
+            lines.append("")
+        lines += [f"With `{when}`:" if ":" in when else f"As {when}:", ""]
+        lines += _table([f for f in fields if f.when == when], section)
+    return "\n".join(lines) + "\n"
+
+
+def generate(text: str) -> str:
+    """``text`` with every generated block rewritten; FleetError if a section has no block or a block no section."""
+    seen: list[str] = []
+
+    def repl(m: re.Match[str]) -> str:
+        path = m.group("path")
+        if path not in schema.DOC_SECTIONS:
+            raise FleetError(f"docgen: a block names no documented section: {BEGIN.format(path)}")
+        seen.append(path)
+        return f"{BEGIN.format(path)}\n{render_section(path)}{END}"
+
+    out = _BLOCK.sub(repl, text)
+    missing = [p for p in sorted(schema.DOC_SECTIONS, key=lambda p: schema.DOC_SECTIONS[p].order) if p not in seen]
+    if missing:
+        raise FleetError("docgen: no block for section(s) " + ", ".join(BEGIN.format(p) for p in missing))
+    twice = sorted({p for p in seen if seen.count(p) > 1})
+    if twice:
+        raise FleetError("docgen: section(s) with more than one block: " + ", ".join(twice))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m runtime.docgen", description=__doc__.splitlines()[0])
+    ap.add_argument("doc", nargs="?", default=str(DEFAULT_DOC), help="the document (default: docs/missions.md)")
+    ap.add_argument("--check", action="store_true", help="exit 1 if the document is not up to date")
+    ap.add_argument("--app", default=None, help="the application whose fields to document (default: formation)")
+    args = ap.parse_args(argv)
+    try:
+        load_app(args.app)  # registers the application's fields
+        path = Path(args.doc)
+        text = path.read_text(encoding="utf-8")
+        new = generate(text)
+    except (FleetError, OSError) as exc:
+        print(f"docgen: error: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        if new != text:
+            print(f"docgen: {path} is out of date: run python -m runtime.docgen", file=sys.stderr)
+            return 1
+        print(f"docgen: {path} is up to date")
+        return 0
+    if new != text:
+        path.write_text(new, encoding="utf-8")
+        print(f"docgen: wrote {path}")
+    else:
+        print(f"docgen: {path} unchanged")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
