@@ -29,16 +29,16 @@ document(
       "eq. 8 over T", "s"),
     F("duration", "number >= `sample_time`", R, "mission length; ticks are at t_k = k T for t_k <= duration", "s"),
     F("gains", "mapping", R, "k_o, k_1c, k_2c ([`gains`](#gains))", "1/s"),
-    F("control", "mapping", {}, "control law ([`control`](#control)); absent: `{law: unsaturated}`"),
-    F("observer", "mapping", {}, "observer initialisation ([`observer`](#observer)); absent: `{initial: zero}`"),
+    F("control", "mapping", Text("`{law: unsaturated}`"), "control law ([`control`](#control))"),
+    F("observer", "mapping", Text("`{initial: zero}`"), "observer initialisation ([`observer`](#observer))"),
     F("centroid", "mapping", R, "the centroid reference sigma_1d(t) ([`centroid`](#centroid-the-desired-centroid-sigma_1dt))"),
     F("formation", "list, or one mapping", R, "the formation reference sigma_2d(t) "
       "([`formation`](#formation-the-desired-formation-sigma_2dt)); one mapping is a one-entry list"),
     F("topology", "list, or a cycle mapping", Text("`[{at: 0, preset: ring}]`"),
       "the schedule of directed communication graphs ([`topology`](#topology))"),
-    F("network", "mapping", {}, "message handling and link faults ([`network`](#network))"),
+    F("network", "mapping", Text("`{}`"), "message handling and link faults ([`network`](#network))"),
     F("plant", "mapping", Text("`{model: single_integrator}`"), "the simulated robot ([`plant`](#plant))"),
-    F("record", "mapping", {}, "what is recorded ([`record`](#record)); absent: `{estimates: all}`"),
+    F("record", "mapping", Text("`{estimates: all}`"), "what is recorded ([`record`](#record))"),
     F("faults", "list", Text("`[]`"), "scheduled robot faults: kill, restart, stall, block, clock offset "
       "([`faults`](#faults))"),
     F("allow_large", "true or false", False, "accept a run beyond the size bounds (more than 1000000 ticks, a "
@@ -166,7 +166,7 @@ document(
       "against ([plants.md](plants.md)); robots.dims must be 2", when=U),
     F("plant.initial_heading_deg", "number, or a list of N", 90, "initial heading of every robot / of each robot, "
       "from +x counter-clockwise", "deg", when=U),
-    F("plant.localization", "mapping", {}, "the EKF localization (the fields below)", when=U),
+    F("plant.localization", "mapping", Text("`{}`: the defaults below"), "the EKF localization", when=U),
     F("plant.localization.noise", "number >= 0", 0, "sigma of extra white noise added to each reported estimate "
       "(a stress knob; the EKF's own error is already there)", "m", when=U),
     F("plant.localization.initial_error", "number >= 0", 0.02, "sigma of the initial estimate's position error "
@@ -183,7 +183,7 @@ document(
     F("plant.localization.min_travel", "number >= 0", 0.002, "an EKF correction waits until the wheels have "
       "travelled this far (both wheels summed) since the last one, as AMCL's `update_min_d`: a robot that has "
       "not moved learns nothing new from the same view", "m", when=U),
-    F("plant.laser", "mapping", {}, "the laser (the fields below)", when=U),
+    F("plant.laser", "mapping", Text("`{}`: the defaults below"), "the laser (a Hokuyo URG-04LX)", when=U),
     F("plant.laser.period", "number >= 0.01", 0.1, "time between scans (simulated time); the plant scans at most "
       "once per 10 ms integration step", "s", when=U),
     F("plant.laser.noise_scale", "number >= 0", 1, "multiplies the range noise model", when=U),
@@ -191,7 +191,7 @@ document(
       "`true` takes the defaults", when=U),
     F("plant.avoidance.distance", "number > 0", 0.10, "activation clearance from the robot's edge", "m", when=U),
     F("plant.avoidance.gain", "number >= 0", 0.2, "largest push away from an obstacle", "m/s", when=U),
-    F("plant.odometry", "mapping", {}, "wheel odometry errors (the fields below)", when=U),
+    F("plant.odometry", "mapping", Text("`{}`: the defaults below"), "wheel odometry errors", when=U),
     F("plant.odometry.noise", "number >= 0", 0.005, "sigma of a wheel's travelled-distance error after 1 m "
       "(random walk: grows with the square root of the distance)", "m per sqrt(m)", when=U),
     F("plant.odometry.slip", "number in [0, 0.5]", 0.005, "sigma of each wheel's fixed scale error (tyre "

@@ -28,7 +28,14 @@ from runtime.app import load_app
 from runtime.errors import FleetError
 
 DEFAULT_DOC = Path(__file__).resolve().parent.parent / "docs" / "missions.md"
-BEGIN = "<!-- fields: {} -->"
+TOP = "top"
+"""The marker name of the top-level section (path ``""``)."""
+
+
+def _begin(path: str) -> str:
+    return f"<!-- fields: {path or TOP} -->"
+
+
 END = "<!-- end fields -->"
 _BLOCK = re.compile(r"<!-- fields: (?P<path>[^ ]*) -->\n(?P<body>.*?)<!-- end fields -->", re.S)
 
@@ -68,10 +75,19 @@ def _yaml(value: Any) -> str:
     return str(value)
 
 
+_PIPE = re.compile(r"(?<!\\)\|")
+
+
+def _cell(text: str) -> str:
+    """A table cell: a '|' (even inside backticks) must be escaped."""
+    return _PIPE.sub(r"\\|", text.replace("\n", " "))
+
+
 def _table(fields: list[schema.Field], section: str) -> list[str]:
     out = ["| field | type | default | unit | meaning |", "|---|---|---|---|---|"]
     for f in fields:
-        out.append(f"| `{relative(f.path, section)}` | {f.type} | {show_default(f.default)} | {f.unit} | {f.doc} |")
+        cells = (f"`{relative(f.path, section)}`", f.type, show_default(f.default), f.unit, f.doc)
+        out.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     return out
 
 
@@ -99,16 +115,16 @@ def generate(text: str) -> str:
     seen: list[str] = []
 
     def repl(m: re.Match[str]) -> str:
-        path = m.group("path")
+        path = "" if m.group("path") == TOP else m.group("path")
         if path not in schema.DOC_SECTIONS:
-            raise FleetError(f"docgen: a block names no documented section: {BEGIN.format(path)}")
+            raise FleetError(f"docgen: a block names no documented section: {_begin(path)}")
         seen.append(path)
-        return f"{BEGIN.format(path)}\n{render_section(path)}{END}"
+        return f"{_begin(path)}\n{render_section(path)}{END}"
 
     out = _BLOCK.sub(repl, text)
     missing = [p for p in sorted(schema.DOC_SECTIONS, key=lambda p: schema.DOC_SECTIONS[p].order) if p not in seen]
     if missing:
-        raise FleetError("docgen: no block for section(s) " + ", ".join(BEGIN.format(p) for p in missing))
+        raise FleetError("docgen: no block for section(s) " + ", ".join(_begin(p) for p in missing))
     twice = sorted({p for p in seen if seen.count(p) > 1})
     if twice:
         raise FleetError("docgen: section(s) with more than one block: " + ", ".join(twice))
