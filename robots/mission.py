@@ -123,6 +123,7 @@ def load(path: str | Path) -> Mission:
     return parse(missionfile.read_yaml(path), str(path))
 
 
+@schema.mission_parser
 def parse(raw: Any, source: str = "") -> Mission:
     root = schema.Section(raw, "")
     root.get("app", "formation")  # consumed by the runtime's app lookup

@@ -283,6 +283,7 @@ class NetworkFaults:
 _MODEL_KEYS = ("loss", "burst", "delay", "duplicate")
 
 
+@schema.mission_parser
 def parse_network_faults(raw: object, path: str, n_robots: int) -> NetworkFaults:
     """Parse the mission's ``network:`` section (without ``max_age``).
 

@@ -14,6 +14,8 @@ from runtime.schema import Field as F
 
 R = REQUIRED
 
+# A cycle's entries are graphs as topology[k] (the cycle is expanded before it is read).
+ALIASES["topology.cycle[]"] = "topology[]"
 doc_section("topology", "`topology:` as a cycle", order=70)
 document(
     F("topology.cycle", "list of graphs", R, "graphs (each `{edges | preset | proximity}`, as `topology[k]` "

@@ -89,6 +89,7 @@ class RobotFaults:
                    for f in self.faults)
 
 
+@schema.mission_parser
 def parse_robot_faults(raw: object, path: str, n_robots: int, duration: float) -> RobotFaults:
     """Parse ``faults:``, a list of ``{kind, robot, at, duration | offset}``."""
     if raw is None:

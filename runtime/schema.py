@@ -8,6 +8,8 @@ Unknown keys are errors.
 
 from __future__ import annotations
 
+import contextvars
+import functools
 import math
 import re
 import reprlib
@@ -75,6 +77,7 @@ class Section:
         self.raw = raw
         self.path = path
         self._used: set[str] = set()
+        self._documented = _DOCUMENTED.get()  # a mission section: its fields are in the registry
 
     def has(self, key: str) -> bool:
         return key in self.raw
@@ -84,7 +87,8 @@ class Section:
 
     def get(self, key: str, default: Any = _MISSING) -> Any:
         self._used.add(key)
-        noted(join(self.path, key), default)
+        if self._documented:
+            noted(join(self.path, key), default)
         if key in self.raw:
             return self.raw[key]
         if default is _MISSING:
@@ -123,7 +127,7 @@ class Section:
     def done(self) -> None:
         unknown = [k for k in self.raw if k not in self._used]
         if unknown:
-            known = sorted(self._used | documented_keys(self.path))
+            known = sorted(self._used | documented_keys(self.path)) if self._documented else sorted(self._used)
             raise MissionError(
                 join(self.path, str(unknown[0])),
                 "unknown field" + (f" (known here: {', '.join(known)})" if known else ""),
@@ -203,6 +207,26 @@ UNDOCUMENTED: set[str] = set()
 """Fields a Section read that no :func:`document` declares (tests require it empty)."""
 BAD_DEFAULTS: dict[str, str] = {}
 """Fields whose parser default differs from the documented one (tests require it empty)."""
+
+_DOCUMENTED: contextvars.ContextVar[bool] = contextvars.ContextVar("documented", default=False)
+
+_Fn = TypeVar("_Fn", bound=Callable[..., Any])
+
+
+def mission_parser(fn: _Fn) -> _Fn:
+    """Decorate a parser of (part of) a mission: the Sections it reads are checked against the registry.
+
+    Other files read with :class:`Section` (a campaign, a hosts file) are not mission fields.
+    """
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        token = _DOCUMENTED.set(True)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            _DOCUMENTED.reset(token)
+    return wrapper  # type: ignore[return-value]
+
 
 _INDEX = re.compile(r"\[\d+\]")
 

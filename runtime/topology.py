@@ -161,6 +161,7 @@ def proximity_graph(positions: np.ndarray, comm_range: float) -> Graph:
     return Graph(n, edges, f"proximity<{comm_range:g}m")
 
 
+@schema.mission_parser
 def parse_schedule(raw: object, path: str, n: int, duration: float | None = None) -> Schedule:
     """Parse ``topology:``: a list of ``{at, edges | preset | proximity}``, or a cycle
     ``{cycle: [graph, graph, ...], every: seconds}`` repeated over the mission; default: ring."""

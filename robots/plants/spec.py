@@ -118,6 +118,7 @@ class PlantSpec:
         }
 
 
+@schema.mission_parser
 def parse_plant(raw: Any, path: str = "plant", n_robots: int = 1, dims: int = 2) -> PlantSpec:
     """Validate a ``plant:`` mapping (None: the default single integrator)."""
     sec = schema.Section(raw, path)
