@@ -184,12 +184,15 @@ def test_a_missing_or_stale_table_is_refused(tmp_path: Path) -> None:
     doc.write_text(text.replace("| `window` |", "| `windows` |", 1))
     cmd = [sys.executable, "-m", "runtime.docgen"]
     stale = subprocess.run([*cmd, "--check", str(doc)], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert stale.returncode == 1 and "out of date" in stale.stderr
+    assert stale.returncode == 1
+    assert "out of date" in stale.stderr
     fixed = subprocess.run([*cmd, str(doc)], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert fixed.returncode == 0 and doc.read_text() == text
+    assert fixed.returncode == 0
+    assert doc.read_text() == text
     doc.write_text(re.sub(r"<!-- fields: network\.links\[\] -->.*?<!-- end fields -->", "", text, flags=re.S))
     gone = subprocess.run([*cmd, "--check", str(doc)], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert gone.returncode == 2 and "network.links[]" in gone.stderr
+    assert gone.returncode == 2
+    assert "network.links[]" in gone.stderr
 
 
 def test_known_here_for_a_link_override_lists_every_valid_key() -> None:
@@ -240,4 +243,5 @@ def test_fleet_check_refuses_it_with_one_line_and_exit_2(tmp_path: Path) -> None
                           text=True, timeout=120)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "network.links[0].edges[0]: link 0 -> 2 is in no topology graph" in lines[0]
+    assert len(lines) == 1
+    assert "network.links[0].edges[0]: link 0 -> 2 is in no topology graph" in lines[0]
