@@ -1,7 +1,7 @@
 """The formation application's mission fields: one ``F(path, type, default, doc, unit)`` line each.
 
 docs/missions.md's field tables are generated from these lines and from runtime/fields.py
-(``python -m robots.docgen``). To add a field, add one line here under its section (with
+(``python -m runtime.docgen``). To add a field, add one line here under its section (with
 ``when=`` for a field of one variant only, e.g. ``when="model: unicycle"``); the parser's
 default must equal the one given here (or use ``Text`` for a computed one).
 tests/runtime/test_docs_schema.py fails while a parsed field has no line or a line names a

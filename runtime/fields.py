@@ -1,7 +1,7 @@
 """The runtime's mission fields (topology, network, faults): one ``F(path, type, default, doc, unit)`` line each.
 
 docs/missions.md's field tables are generated from these lines and from the application's
-own (robots/fields.py for the formation app): ``python -m robots.docgen``. To add a field,
+own (robots/fields.py for the formation app): ``python -m runtime.docgen``. To add a field,
 add one line under its section; the parser's default must equal the one given here (or use
 ``Text`` for a computed one). tests/runtime/test_docs_schema.py fails while a parsed field
 has no line or a line names a field no parser reads.

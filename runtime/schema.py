@@ -136,9 +136,9 @@ class Section:
 
 # ----------------------------------------------------------------------------- the field registry
 #
-# Every mission field is declared once, next to the code that parses it, with
+# Every mission field is declared once (runtime/fields.py; the application's own, e.g. robots/fields.py) with
 # :func:`document` (``Field(path, type, default, doc, unit)``); docs/missions.md's field
-# reference is generated from these declarations (``python -m robots.docgen``), the
+# reference is generated from these declarations (``python -m runtime.docgen``), the
 # ``known here`` list of an unknown-field error comes from them, and every field a
 # :class:`Section` reads is checked against them (:data:`UNDOCUMENTED`, :data:`BAD_DEFAULTS`,
 # tests/runtime/test_docs_schema.py).
