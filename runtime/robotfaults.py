@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
 from runtime.errors import MissionError
 
@@ -88,6 +89,7 @@ class RobotFaults:
                    for f in self.faults)
 
 
+@schema.mission_parser
 def parse_robot_faults(raw: object, path: str, n_robots: int, duration: float) -> RobotFaults:
     """Parse ``faults:``, a list of ``{kind, robot, at, duration | offset}``."""
     if raw is None:
