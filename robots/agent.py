@@ -61,6 +61,7 @@ class FormationRobot:
         # A restarted process re-initialises its estimate as the mission says.
         self.xh = initial_estimate(mission, robot_id, self.plant.measure())
         self._last_u = np.zeros(mission.dims)
+        self._last_applied = np.zeros(mission.dims)
         self.actuators_enabled = True  # False while the robot is physically blocked
         self._k = 0
 
@@ -97,14 +98,16 @@ class FormationRobot:
             "estimate": self.xh,  # the estimate used at t (before this tick's update)
             "neighbours": sorted(neighbours),
             **({} if self.actuators_enabled else {"blocked": True}),  # blocked, or stopped for safety
+            "u_applied": (applied := u if self.actuators_enabled else np.zeros_like(u)),  # what the actuators got
         }
         telemetry = getattr(self.plant, "telemetry", None)
         if telemetry is not None:
             # Where the robot really is, where it believes it is, and (now and then) what it sees.
             record["plant"] = telemetry(scan_every=3 if self._k % SCAN_RECORD_TICKS == 0 else 0)
         self._k += 1
-        self.plant.apply(u if self.actuators_enabled else np.zeros_like(u), m.sample_time)
+        self.plant.apply(applied, m.sample_time)
         self._last_u = u
+        self._last_applied = applied
         # The record keeps the estimate used at t; the published one is the estimate for t + T.
         self.xh = xh_next
         return TickOutput(publish=self.xh, record=record)
@@ -118,14 +121,14 @@ class FormationRobot:
         truth = self.plant.truth()
         record: dict[str, Any] = {
             "t": t, "true_position": truth["position"], "measured_position": None,
-            "heading": truth.get("heading"), "u": self._last_u, "estimate": self.xh,
+            "heading": truth.get("heading"), "u": self._last_u, "u_applied": self._last_applied, "estimate": self.xh,
             "neighbours": [], "stalled": True,
         }
         telemetry = getattr(self.plant, "telemetry", None)
         if telemetry is not None:  # the same fields as a tick's record: the plant keeps moving
             record["plant"] = telemetry()
         self._sync_world()
-        self.plant.apply(self._last_u, dt)
+        self.plant.apply(self._last_applied, dt)  # the actuators keep what they last got
         return record
 
     def close(self) -> None:

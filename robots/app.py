@@ -28,7 +28,9 @@ ROBOT_STATE = _schema("robot state", {
     "true_position": {**_VEC, "description": "ground-truth position [m]"},
     "measured_position": {**_NVEC, "description": "position as the robot measures it [m] (null while stalled)"},
     "heading": {"type": ["number", "null"], "description": "heading [rad], null for point robots"},
-    "u": {**_VEC, "description": "velocity input applied [m/s]"},
+    "u": {**_VEC, "description": "velocity input the control law commanded [m/s]"},
+    "u_applied": {**_VEC, "description": "velocity input the actuators got [m/s]: zero while blocked or "
+                                         "stopped for safety (network.link_timeout)"},
     "estimate": {**_NVEC, "description": "the robot's estimate of the whole team, N*n values, robot-major [m]"},
     "own_estimate": {**_NVEC, "description": "the robot's estimate of its own position [m], null with record.estimates: none"},
     "estimation_error": {**_NUM, "description": "||x - x_hat_i|| over the whole team [m]"},

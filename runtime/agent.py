@@ -565,6 +565,7 @@ class Agent:
             self.missing_total += len(self.host.last_missing)
             if k % self._status_every == 0:
                 self._publish_status(k, t, late)
+                self._note_hub(t)
             if self._recorder is not None:
                 rec = tick_record(k, t, late, self.host, out)
                 rec["work"] = [w1 - w0, time.perf_counter() - w1]  # [step+publish, status+record] of this tick
@@ -583,6 +584,20 @@ class Agent:
         self.ticks_done += 1
         if self._recorder is not None:
             self._recorder.write(AGENT_TICK, t, tick_record(k, t, float("nan"), self.host, out))
+
+    def _note_hub(self, t: float) -> None:
+        """Say in the log when this robot loses its router and when it has it again."""
+        try:
+            connected = bool(self._transport.session.info.routers_zid())
+        except Exception:
+            return
+        was = getattr(self, "_hub_connected", True)
+        if connected != was:
+            if connected:
+                log.warning("robot %d: t = %.1f s: reaches its router again", self.robot_id, t)
+            else:
+                log.warning("robot %d: t = %.1f s: lost its router", self.robot_id, t)
+        self._hub_connected = connected
 
     def _publish_status(self, k: int, t: float, late: float) -> None:
         h = self.host
