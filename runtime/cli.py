@@ -369,7 +369,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        if spec is None:
+        secured = spec is not None or any(e.startswith(("tls/", "quic/")) for e in hub.endpoints)
+        if not secured:  # a plain client can prove it answers; a TLS one would need a fleet certificate
             hub.wait_ready()
         _say(f"fleet router {hub.zid}: listening on {', '.join(hub.endpoints)} (Ctrl-C to stop)")
         stop.wait()

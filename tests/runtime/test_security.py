@@ -716,3 +716,30 @@ def test_example_host_configs_work(certs) -> None:
         assert other == []
     finally:
         hub.close()
+
+
+@net
+def test_the_documented_secure_router_command_works(certs, tmp_path: Path) -> None:
+    """docs/security.md: `fleet router --zenoh-config configs/hosts/router-mtls.json5` (with the
+    certificates where the file says and a local address): it used to exit 2 after 5 s,
+    checking itself with a plain client against its own TLS endpoint."""
+    from tests.runtime.fleetproc import fleet_process, wait_until
+
+    port = zenohcfg.free_tcp_port()
+    text = (HOSTS / "router-mtls.json5").read_text()
+    text = text.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}")
+    for name in ("ca.pem", "router.pem", "router.key"):
+        text = text.replace(f'"certs/{name}"', json.dumps(str(Path(certs.ca).parent / name)))
+    conf = tmp_path / "router.json5"
+    conf.write_text(text)
+    with fleet_process(["router", "--zenoh-config", str(conf)]) as router:
+        wait_until(lambda: "listening" in "".join(router.out) or router.popen.poll() is not None, 30,
+                   "the router to listen")
+        assert router.popen.poll() is None, "".join(router.err)
+        session = open_session(security.apply_client_security(
+            zenohcfg.client_config([f"tls/127.0.0.1:{port}"], timeout_ms=5000), mtls_spec(certs, "robot-0")),
+            timeout=10)
+        try:
+            assert ping_hub(session, 3.0) is not None
+        finally:
+            close_session(session)
