@@ -52,7 +52,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="spread the robots' wake-ups over this fraction of the period (0: all at once)")
     r.add_argument("--fleet-key-file", type=Path,
                    help="sign and check every message with this key (default: $FLEET_KEY if set)")
-    r.add_argument("--certs", type=Path, help="certificates from tools/make_certs.py: TLS links for the hub "
+    r.add_argument("--certs", type=Path, help="certificates from fleet certs: TLS links for the hub "
                    "and every local robot (see --mtls, --usrpwd, --acl)")
     r.add_argument("--mtls", action="store_true", help="with --certs: mutual TLS")
     r.add_argument("--usrpwd", action="store_true", help="with --certs: user/password authentication")
@@ -101,6 +101,9 @@ def _parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="write the paper's figures for a run directory")
     pl.add_argument("run", type=Path)
     pl.add_argument("--out", type=Path, help="figure directory (default RUN/figures)")
+    # Its own options (fleet certs --help): main() hands the arguments over before parsing.
+    sub.add_parser("certs", add_help=False,
+                   help="make a fleet's credentials: CA, certificates, passwords, fleet key (--help for more)")
     h = sub.add_parser("hash", help="the SHA-256 of the resolved mission, as fleet run serves it "
                                     "(what fleet agent --mission-sha256 checks)")
     h.add_argument("mission", type=Path)
@@ -440,6 +443,11 @@ COMMANDS = {"hash": cmd_hash, "check": cmd_check, "sim": cmd_sim, "run": cmd_run
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["certs"]:
+        from runtime import certs
+
+        return certs.main(argv[1:])
     parser = _parser()
     try:
         args = parser.parse_args(argv)

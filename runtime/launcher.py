@@ -55,7 +55,7 @@ class RunConfig:
     router: str | None = None
     """Use this existing Zenoh router instead of opening a hub (its endpoint is given to agents)."""
     certs: Path | None = None
-    """A directory from tools/make_certs.py: TLS links (with ``mtls``: mutual TLS) for the hub and
+    """A directory from fleet certs: TLS links (with ``mtls``: mutual TLS) for the hub and
     every local agent; ``usrpwd``: user/password authentication; ``acl``: access control."""
     mtls: bool = False
     usrpwd: bool = False

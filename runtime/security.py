@@ -90,7 +90,7 @@ class SecuritySpec:
     @classmethod
     def from_dir(cls, directory: str | Path, identity: str, *, mtls: bool = True, usrpwd: bool = False,
                  acl: bool = False) -> SecuritySpec:
-        """The spec of ``identity`` from a directory written by ``tools/make_certs.py``.
+        """The spec of ``identity`` from a directory written by ``fleet certs``.
 
         ``identity`` is ``"router"``, ``"launcher"`` or ``"robot-<i>"``. The router
         gets its certificate (and the dictionary with ``usrpwd``); a client gets the

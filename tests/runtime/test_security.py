@@ -11,10 +11,8 @@ on the same link, and runs the same exchange without the rules as a control.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import stat
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -51,18 +49,7 @@ REFUSED_TIMEOUT_MS = 400
 net = pytest.mark.processes
 
 
-def _load_make_certs():
-    spec = importlib.util.spec_from_file_location("make_certs", ROOT / "tools" / "make_certs.py")
-    assert spec is not None
-    assert spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["make_certs"] = mod  # dataclasses look their module up while building the class
-    spec.loader.exec_module(mod)
-    return mod
-
-
-make_certs = _load_make_certs()
-
+from runtime import certs as make_certs  # noqa: E402  (fleet certs)
 
 # ---------------------------------------------------------------- helpers and fixtures
 
@@ -266,7 +253,7 @@ def test_make_certs_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert make_certs.main(["--out", str(tmp_path), "--robots", "2", "--host", "127.0.0.1",
                             "--host", "hub.example"]) == 0
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == sorted(["ca.pem", "ca.key", "usrpwd.txt"]
+    assert names == sorted(["ca.pem", "ca.key", "usrpwd.txt", "fleet.key"]
                            + [f"{n}.{ext}" for n in ("router", "launcher", "robot-0", "robot-1")
                               for ext in ("pem", "key")]
                            + [f"{n}.password" for n in ("launcher", "robot-0", "robot-1")])
@@ -743,3 +730,22 @@ def test_the_documented_secure_router_command_works(certs, tmp_path: Path) -> No
             assert ping_hub(session, 3.0) is not None
         finally:
             close_session(session)
+
+
+def test_fleet_certs_makes_every_credential_with_safe_modes(tmp_path: Path) -> None:
+    from runtime import auth
+    from runtime.cli import main
+
+    out = tmp_path / "creds"
+    assert main(["certs", "--out", str(out), "--robots", "2", "--host", "127.0.0.1"]) == 0
+    key_file = out / "fleet.key"
+    key = auth.load_key(key_file)
+    assert key is not None
+    assert len(key) == 64
+    int(key, 16)  # hexadecimal text
+    for name in ("fleet.key", "ca.key", "router.key", "robot-0.key", "robot-1.password", "usrpwd.txt"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o600, name
+    # Run again: the certificates are made anew, the fleet key is kept (never overwritten).
+    assert main(["certs", "--out", str(out), "--robots", "2"]) == 0
+    assert auth.load_key(key_file) == key
+    assert main(["certs", "--out", str(out / "bad"), "--robots", "0"]) == 2
