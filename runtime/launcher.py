@@ -216,6 +216,7 @@ class Launcher:
         rundir.check_free_space(run_dir, m, robot_recordings=True)
         mission_file = rundir.write_mission(run_dir, m.resolved())
         (run_dir / "logs").mkdir(exist_ok=True)
+        (run_dir / "robots").mkdir(exist_ok=True)  # the recordings, local or fetched (or copied) from other hosts
         t_launch = time.monotonic()
         self.run_id = auth.new_run_id()  # binds every start, stop and reply to this run
         hub = None
