@@ -41,17 +41,18 @@ LOCK_NAME = ".lock"
 FINISHED = ("run.mcap", "summary.json")
 """Files whose presence means the directory already holds a run."""
 
-RUN_BYTES_PER_ROBOT_TICK = 1600
-"""``run.mcap`` bytes per robot per tick, an upper bound over the bundled missions.
+RUN_BYTES_PER_ROBOT_TICK = 2000
+"""``run.mcap`` bytes per robot per tick, an upper bound over the bundled missions, with room
+for the fields records gain.
 
 Measured as ``run.mcap`` size / (ticks x robots) of ``fleet sim``: quick 985,
 experiment1 1008, experiment2 982, fleet100 752, experiment1_unicycle 1561 (the
-unicycles record their laser and EKF too); ``fleet run`` writes the same ``run.mcap``
-(quick 1004, experiment1_unicycle 1580)."""
+unicycles record their laser and EKF too; 1614 once records carry ``u_applied``);
+``fleet run`` writes the same ``run.mcap`` (quick 1004, experiment1_unicycle 1580)."""
 
-RECORDING_BYTES_PER_ROBOT_TICK = 1400
+RECORDING_BYTES_PER_ROBOT_TICK = 1800
 """``robots/robot-<i>.mcap`` bytes per tick under ``fleet run`` (each agent's own
-recording): quick 708, experiment1_unicycle 1320."""
+recording): quick 708, experiment1_unicycle 1320 (before ``u_applied`` and contacts)."""
 
 FIXED_BYTES = 4 << 20
 """Room for what does not grow with the run: mission, summary, logs, figures (0.5 MB
