@@ -33,7 +33,7 @@ from runtime import schema
 from runtime.errors import MissionError
 
 SHAPES = ("line", "v", "circle", "offsets")
-PATH_KINDS = ("polyline", "arc", "line")
+PATH_KINDS = ("polyline", "arc", "line", "helix")
 
 _TWO_PI = 2.0 * math.pi
 # A projected tangent shorter than this leaves the heading undefined (vertical path).
@@ -89,10 +89,15 @@ class _Line:
 
 @dataclass(frozen=True, slots=True)
 class _Arc:
-    """Circular piece: center + r (cos(u/r) e1 + sin(u/r) e2), u in [0, length].
+    """Circular or helical piece, u in [0, length] [m]:
 
-    e1 points from the center to the piece's start, e2 is the start tangent; both unit
-    and orthogonal, so the arc turns from e1 towards e2.
+        center + r (cos(phi) e1 + sin(phi) e2) + rise phi e3,  phi = u / rho,
+        rho = sqrt(r^2 + rise^2).
+
+    e1 points from the center to the piece's start, e2 is the start direction of the
+    turn; both unit and orthogonal, so the arc turns from e1 towards e2. rise = 0 is a
+    circular arc; rise != 0 (n = 3, e1 and e2 horizontal, e3 = +z) a helix climbing
+    rise [m] per radian.
     """
 
     center: np.ndarray  # (n,) [m]
@@ -100,52 +105,68 @@ class _Arc:
     e2: np.ndarray  # (n,) unit
     radius: float  # [m]
     sweep: float  # (0, pi/2] [rad]
-    length: float  # radius * sweep [m]
+    length: float  # rho * sweep [m]
     theta0: float = 0.0  # unwrapped heading at the start [rad]
+    rise: float = 0.0  # [m/rad] along +z (n = 3 only)
     _c: tuple[float, ...] = field(init=False, repr=False, compare=False)
     _e1: tuple[float, ...] = field(init=False, repr=False, compare=False)
     _e2: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _e3: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _rho: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_c", tuple(float(x) for x in self.center))
         object.__setattr__(self, "_e1", tuple(float(x) for x in self.e1))
         object.__setattr__(self, "_e2", tuple(float(x) for x in self.e2))
+        e3 = [0.0] * len(self._c)
+        if self.rise:
+            e3[2] = 1.0
+        object.__setattr__(self, "_e3", tuple(e3))
+        object.__setattr__(self, "_rho", math.hypot(self.radius, self.rise))
 
     def point(self, u: float) -> np.ndarray:
         return self.state(u, 0.0)[0]
 
     def state(self, u: float, v: float) -> tuple[np.ndarray, np.ndarray]:
         """Point [m] and tangent * v [m/s]."""
-        phi = u / self.radius
+        phi = u / self._rho
         c, s = math.cos(phi), math.sin(phi)
-        rc, rs, vc, vs = self.radius * c, self.radius * s, v * c, v * s
+        rc, rs = self.radius * c, self.radius * s
+        vr = v * self.radius / self._rho
+        vc, vs = vr * c, vr * s
         # Python floats: cheaper than numpy arithmetic on 2- or 3-vectors.
+        if self.rise:
+            hp, vh = self.rise * phi, v * self.rise / self._rho
+            p = [o + rc * a + rs * b + hp * z
+                 for o, a, b, z in zip(self._c, self._e1, self._e2, self._e3, strict=True)]
+            t = [vc * b - vs * a + vh * z for a, b, z in zip(self._e1, self._e2, self._e3, strict=True)]
+            return np.array(p), np.array(t)
         p = [o + rc * a + rs * b for o, a, b in zip(self._c, self._e1, self._e2, strict=True)]
         t = [vc * b - vs * a for a, b in zip(self._e1, self._e2, strict=True)]
         return np.array(p), np.array(t)
 
     def tangent(self, u: float) -> np.ndarray:
-        phi = u / self.radius
-        return math.cos(phi) * self.e2 - math.sin(phi) * self.e1
+        return self.state(u, 1.0)[1]
 
     def dtangent(self, u: float) -> np.ndarray:
-        phi = u / self.radius
-        return -(math.cos(phi) * self.e1 + math.sin(phi) * self.e2) / self.radius
+        phi = u / self._rho
+        return -(math.cos(phi) * self.e1 + math.sin(phi) * self.e2) * (self.radius / self._rho**2)
 
     def heading(self, u: float) -> tuple[float, float]:
         """Unwrapped heading of the xy-projected tangent [rad] and its rate d theta/ds [rad/m]."""
-        phi = u / self.radius
+        phi = u / self._rho
         c, s = math.cos(phi), math.sin(phi)
         (e1x, e1y), (e2x, e2y) = self._e1[:2], self._e2[:2]
         tx, ty = c * e2x - s * e1x, c * e2y - s * e1y
-        kx, ky = -(c * e1x + s * e2x) / self.radius, -(c * e1y + s * e2y) / self.radius
+        kx, ky = -(c * e1x + s * e2x), -(c * e1y + s * e2y)
         rel = math.atan2(e2x * ty - e2y * tx, e2x * tx + e2y * ty)
-        return self.theta0 + rel, (tx * ky - ty * kx) / (tx * tx + ty * ty)
+        # The unscaled t and k: the true ones are (r/rho) t and (r/rho^2) k.
+        return self.theta0 + rel, (tx * ky - ty * kx) / ((tx * tx + ty * ty) * self._rho)
 
     def planar(self) -> tuple[tuple[float, float], tuple[float, float], float]:
         p1 = (float(self.e1[0]), float(self.e1[1]))
         p2 = (float(self.e2[0]), float(self.e2[1]))
-        end = self.tangent(self.length)
+        end = self.tangent(self.length) * (self._rho / self.radius)
         # |P t(phi)|^2 = m + a cos(2 phi) - b sin(2 phi), a sinusoid in psi = 2 phi.
         aa = p1[0] ** 2 + p1[1] ** 2
         cc = p2[0] ** 2 + p2[1] ** 2
@@ -159,19 +180,25 @@ class _Arc:
             low = m - rho
         else:
             low = min(m + rho * math.cos(beta), m + rho * math.cos(psi_end + beta))
-        return p2, (float(end[0]), float(end[1])), math.sqrt(max(low, 0.0))
+        return p2, (float(end[0]), float(end[1])), math.sqrt(max(low, 0.0)) * self.radius / self._rho
 
 
 def _arc_pieces(center: np.ndarray, e1: np.ndarray, e2: np.ndarray, radius: float,
-                sweep: float) -> list[_Arc]:
+                sweep: float, rise: float = 0.0) -> list[_Arc]:
     count = max(1, math.ceil(sweep / _MAX_PIECE_SWEEP - 1e-9))
     part = sweep / count
+    rho = math.hypot(radius, rise)
     pieces = []
     for k in range(count):
         phi = k * part
         a = math.cos(phi) * e1 + math.sin(phi) * e2
         b = math.cos(phi) * e2 - math.sin(phi) * e1
-        pieces.append(_Arc(center, _readonly(a), _readonly(b), radius, part, radius * part))
+        c = center
+        if rise:
+            c = center.copy()
+            c[2] += rise * phi
+            c = _readonly(c)
+        pieces.append(_Arc(c, _readonly(a), _readonly(b), radius, part, rho * part, rise=rise))
     return pieces
 
 
@@ -377,6 +404,66 @@ def arc(center: Any, radius: float, start_deg: float, sweep_deg: float) -> Path:
 def line(start: Any, end: Any) -> Path:
     """Straight path from start to end, both (n,) [m]."""
     return polyline(np.vstack([_as_points(start), _as_points(end)]))
+
+
+def helix(center: Any, radius: float, start_deg: float, sweep_deg: float, pitch: float) -> Path:
+    """Helical path (n = 3) about the vertical axis through ``center``.
+
+    Like :func:`arc` in the xy plane, starting at the center's height and climbing
+    ``pitch`` [m] per full turn (negative: descending); pitch 0 is the arc.
+    """
+    c = _as_points(center, 3)[0]
+    if not radius > 0 or sweep_deg == 0 or not math.isfinite(pitch):
+        raise ValueError("a helix needs radius > 0, a non-zero sweep and a finite pitch")
+    a0 = math.radians(start_deg)
+    sign = 1.0 if sweep_deg > 0 else -1.0
+    e1 = np.array([math.cos(a0), math.sin(a0), 0.0])
+    e2 = np.array([-sign * math.sin(a0), sign * math.cos(a0), 0.0])
+    rise = pitch / _TWO_PI
+    pieces = _arc_pieces(_readonly(c.copy()), e1, e2, float(radius), math.radians(abs(sweep_deg)), rise)
+    return Path(tuple(pieces), _readonly(c + radius * e1), 3)
+
+
+# Where two pieces of a path meet, their end and start may differ by this much [m] and
+# their unit tangents by this much (C1 up to rounding of hand-written numbers).
+JOIN_TOL = 1e-6
+
+
+def join(paths: Sequence[Path], where: str = "path") -> Path:
+    """The paths one after the other, as one path; each must start where the previous
+    one ends, with the same tangent (C1), so the derivatives stay exact and bounded.
+
+    A path of length 0 has no tangent and is refused. Raises MissionError naming
+    ``where[k]``, the first piece that does not join.
+    """
+    pieces: list[_Line | _Arc] = []
+    for k, p in enumerate(paths):
+        if not p.pieces:
+            raise MissionError(schema.join(where, k), "has no length (a piece of a path needs one)")
+        if k > 0:
+            prev = paths[k - 1]
+            a, b = prev.end, p.point(0.0)
+            gap = float(np.linalg.norm(a - b))
+            if gap > JOIN_TOL:
+                raise MissionError(schema.join(where, k), f"starts at {_show(b)} but {where}[{k - 1}] ends at "
+                                   f"{_show(a)}, {gap:.3g} m away (pieces must join)")
+            ta, tb = prev.tangent(prev.length), p.tangent(0.0)
+            if float(np.linalg.norm(ta - tb)) > JOIN_TOL:
+                turn = math.degrees(math.acos(max(-1.0, min(1.0, float(np.dot(ta, tb))))))
+                raise MissionError(schema.join(where, k), f"starts in direction {_show(tb)} but {where}[{k - 1}] "
+                                   f"ends in direction {_show(ta)}, a {turn:.3g} deg corner (pieces must join "
+                                   "with the same tangent, C1)")
+        pieces.extend(p.pieces)
+    if not paths:
+        raise MissionError(where, "expected at least one piece")
+    dims = paths[0].dims
+    if any(p.dims != dims for p in paths):
+        raise ValueError("pieces of different dimensions")
+    return Path(tuple(pieces), paths[0].origin, dims)
+
+
+def _show(v: np.ndarray) -> str:
+    return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
 
 
 # --------------------------------------------------------------------- speed profile
@@ -829,33 +916,69 @@ def build_reference(centroid: CentroidReference, formation: FormationReference) 
 # ------------------------------------------------------------------------ parsing
 
 
-def parse_centroid(raw: Any, path: str, dims: int) -> CentroidReference:
-    """Parse ``centroid: {path: {...}, speed: {cruise, accel, start}}``."""
-    sec = schema.Section(raw, path)
-    psec = sec.section("path")
+_PATH_FORMS = ("a path piece {kind: polyline|line|arc|helix, ...} or a list of pieces "
+               "joining with the same tangent, e.g. [{kind: arc, ...}, {kind: line, to: [x, y]}]")
+
+
+def parse_path(raw: Any, where: str, dims: int) -> Path:
+    """Parse a centroid path: one piece (a mapping) or a list of pieces (C1 joints).
+
+    In a list, a ``line`` after the first piece may leave out ``from`` (it starts where
+    the previous piece ends).
+    """
+    if isinstance(raw, Mapping):
+        return _parse_piece(raw, where, dims, None)
+    if isinstance(raw, str | bytes) or not isinstance(raw, Sequence):
+        raise schema.fail(where, _PATH_FORMS, raw)
+    items = schema.sequence(raw, where, min_len=1)
+    paths: list[Path] = []
+    for k, item in enumerate(items):
+        p = schema.join(where, k)
+        if not isinstance(item, Mapping):
+            raise schema.fail(p, "a path piece {kind: polyline|line|arc|helix, ...}", item)
+        paths.append(_parse_piece(item, p, dims, paths[-1].end if paths else None))
+    return join(paths, where)
+
+
+def _parse_piece(raw: Any, where: str, dims: int, after: np.ndarray | None) -> Path:
+    psec = schema.Section(raw, where)
     kind = psec.choice("kind", PATH_KINDS, "polyline")
     if kind == "polyline":
         wp = psec.path_of("waypoints")
         points = schema.each(psec.get("waypoints"), wp, lambda v, p: schema.vector(v, p, dims), min_len=1)
         radius = psec.number("corner_radius", 0.0, lo=0.0)
         psec.done()
-        curve = polyline(points, radius, where=psec.path)
-    elif kind == "arc":
+        return polyline(points, radius, where=psec.path)
+    if kind in ("arc", "helix"):
         center = schema.vector(psec.get("center"), psec.path_of("center"), dims)
         radius = psec.number("radius", lo=0.0, lo_open=True)
         start_deg = psec.number("start_deg", 0.0)
         sweep_deg = psec.number("sweep_deg")
         if sweep_deg == 0:
             raise schema.fail(psec.path_of("sweep_deg"), "a non-zero angle [deg]", sweep_deg)
+        if kind == "helix":
+            if dims != 3:
+                raise MissionError(psec.path_of("kind"), f"a helix needs robots.dims 3, got {dims}")
+            pitch = psec.number("pitch")
+            psec.done()
+            return helix(center, radius, start_deg, sweep_deg, pitch)
         psec.done()
-        curve = arc(center, radius, start_deg, sweep_deg)
+        return arc(center, radius, start_deg, sweep_deg)
+    if after is not None and not psec.has("from"):
+        a = tuple(float(x) for x in after)
     else:
         a = schema.vector(psec.get("from"), psec.path_of("from"), dims)
-        b = schema.vector(psec.get("to"), psec.path_of("to"), dims)
-        if a == b:
-            raise MissionError(psec.path_of("to"), f"equals 'from' {list(a)} (a line needs a length)")
-        psec.done()
-        curve = line(a, b)
+    b = schema.vector(psec.get("to"), psec.path_of("to"), dims)
+    if np.linalg.norm(np.subtract(a, b)) <= 1e-12:
+        raise MissionError(psec.path_of("to"), f"equals 'from' {list(a)} (a line needs a length)")
+    psec.done()
+    return line(a, b)
+
+
+def parse_centroid(raw: Any, path: str, dims: int) -> CentroidReference:
+    """Parse ``centroid: {path: {...} or [{...}, ...], speed: {cruise, accel, start}}``."""
+    sec = schema.Section(raw, path)
+    curve = parse_path(sec.get("path"), sec.path_of("path"), dims)
     if curve.length == 0 and not sec.has("speed"):
         profile = SpeedProfile(0.0, 1.0)
     else:

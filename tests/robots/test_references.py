@@ -562,7 +562,7 @@ def test_formation_errors_name_the_field(formation, path: str, message: str) -> 
         ({"path": {"waypoints": [[0, 0], [0.3, 0], [0.3, 1]], "corner_radius": 0.5}, "speed": {"cruise": 1}},
          "centroid.path.corner_radius", "does not fit at waypoints[1]"),
         ({"path": {"kind": "spiral"}, "speed": {"cruise": 1}}, "centroid.path.kind",
-         "expected one of polyline | arc | line, got 'spiral'"),
+         "expected one of polyline | arc | line | helix, got 'spiral'"),
         ({"path": {"kind": "arc", "center": [0, 0], "radius": 1, "sweep_deg": 0}, "speed": {"cruise": 1}},
          "centroid.path.sweep_deg", "non-zero"),
         ({"path": {"kind": "line", "from": [1, 1], "to": [1, 1]}, "speed": {"cruise": 1}}, "centroid.path.to",
@@ -604,3 +604,97 @@ def test_explicit_offsets_are_re_centred() -> None:
     c = parse_centroid({"path": {"waypoints": [[5, 5]]}}, "centroid", 2)
     x = build_reference(c, f).desired_positions(0.0)
     np.testing.assert_allclose(x, [[6, 4], [6, 6], [3, 5]], atol=1e-12)  # rotated by +90 deg
+
+
+# ---------------------------------------------------------- paths of several pieces
+
+CIRCLE_THEN_LINE = {
+    "path": [
+        {"kind": "arc", "center": [1.0, 1.0], "radius": 0.7, "start_deg": -90, "sweep_deg": 180},
+        {"kind": "line", "to": [-0.5, 1.7]},
+        {"kind": "polyline", "waypoints": [[-0.5, 1.7], [-1.5, 1.7], [-1.5, 3.7]], "corner_radius": 0.4},
+    ],
+    "speed": {"cruise": 0.1, "accel": 0.02},
+}
+
+
+def test_multi_piece_path_derivatives_match_finite_differences() -> None:
+    c = parse_centroid(CIRCLE_THEN_LINE, "centroid", 2)
+    # Half a circle, the 1.5 m line from [1.0, 1.7] and the rounded polyline.
+    corner = 0.4 * math.tan(math.pi / 4)
+    assert c.path.length == pytest.approx(0.7 * math.pi + 1.5 + 1.0 + 2.0 - 2 * corner + 0.4 * math.pi / 2)
+    np.testing.assert_allclose(c.path.point(0.0), [1.0, 0.3], atol=1e-12)
+    np.testing.assert_allclose(c.path.end, [-1.5, 3.7], atol=1e-12)
+    f = parse_formation(V_TO_CIRCLE, "formation", 5, 2)
+    ref = build_reference(c, f)
+    # Sample inside the pieces and just off the joints, where a kink would show.
+    joints = [c.profile.start + t for t in np.linspace(1, c.profile.duration - 1, 97)]
+    for t in joints:
+        r = ref.sample(t)
+        np.testing.assert_allclose(r.ds1d, central(lambda x: ref.sample(x).s1d, t), atol=1e-6)
+        np.testing.assert_allclose(r.ds2d, central(lambda x: ref.sample(x).s2d, t), atol=1e-5)
+    # The tangent is continuous at each joint between pieces (C1).
+    for s in (0.7 * math.pi, 0.7 * math.pi + 1.5):
+        np.testing.assert_allclose(c.path.tangent(s - 1e-9), c.path.tangent(s + 1e-9), atol=1e-8)
+        assert c.path.heading(s - 1e-9) == pytest.approx(c.path.heading(s + 1e-9), abs=1e-8)
+
+
+def test_a_joint_that_is_not_c1_is_refused_naming_the_piece() -> None:
+    kinked = {"path": [{"kind": "line", "from": [0, 0], "to": [1, 0]}, {"kind": "line", "to": [1, 1]}],
+              "speed": {"cruise": 0.1}}
+    with pytest.raises(MissionError) as err:
+        parse_centroid(kinked, "centroid", 2)
+    assert err.value.path == "centroid.path[1]"
+    assert "90 deg corner" in err.value.message
+    assert "C1" in err.value.message
+    assert "\n" not in str(err.value)
+    gap = {"path": [{"kind": "line", "from": [0, 0], "to": [1, 0]},
+                    {"kind": "arc", "center": [2, 1], "radius": 1, "start_deg": -90, "sweep_deg": 90}],
+           "speed": {"cruise": 0.1}}
+    with pytest.raises(MissionError) as err:
+        parse_centroid(gap, "centroid", 2)
+    assert err.value.path == "centroid.path[1]"
+    assert "1 m away" in err.value.message
+
+
+@pytest.mark.parametrize("raw", [3, "circle", None])
+def test_a_path_of_the_wrong_type_gets_a_hint_of_the_accepted_forms(raw) -> None:
+    with pytest.raises(MissionError) as err:
+        parse_centroid({"path": raw, "speed": {"cruise": 0.1}}, "centroid", 2)
+    assert err.value.path == "centroid.path"
+    assert "list of pieces" in err.value.message
+    assert "kind: polyline|line|arc|helix" in err.value.message
+
+
+def test_a_piece_of_the_wrong_type_is_named() -> None:
+    with pytest.raises(MissionError) as err:
+        parse_centroid({"path": [{"kind": "line", "from": [0, 0], "to": [1, 0]}, [2, 0]],
+                        "speed": {"cruise": 0.1}}, "centroid", 2)
+    assert err.value.path == "centroid.path[1]"
+
+
+def test_helix_derivatives_and_climb() -> None:
+    c = parse_centroid({"path": {"kind": "helix", "center": [0, 0, 0.5], "radius": 1.0, "start_deg": 0,
+                                 "sweep_deg": 540, "pitch": 0.6}, "speed": {"cruise": 0.1, "accel": 0.05}},
+                       "centroid", 3)
+    rho = math.hypot(1.0, 0.6 / (2 * math.pi))
+    assert c.path.length == pytest.approx(3 * math.pi * rho)
+    np.testing.assert_allclose(c.path.end, [-1.0, 0.0, 0.5 + 0.9], atol=1e-12)
+    for s in np.linspace(0, c.path.length, 37)[1:-1]:
+        p = c.path.point(s)
+        assert math.hypot(p[0], p[1]) == pytest.approx(1.0)
+        assert np.linalg.norm(c.path.tangent(s)) == pytest.approx(1.0)
+        np.testing.assert_allclose(c.path.tangent(s), central(c.path.point, s), atol=1e-6)
+        assert c.path.curvature(s) == pytest.approx(1.0 / rho**2)
+        assert c.path.heading_rate(s) == pytest.approx(1.0 / rho)  # d theta/ds of the projection
+    f = parse_formation([{"shape": {"kind": "offsets", "offsets": [[0.3, 0, 0.1], [-0.2, 0.2, 0], [0, -0.3, -0.1]]},
+                          "heading": "path"}], "formation", 3, 3)
+    ref = build_reference(c, f)
+    for t in np.linspace(0.5, c.end_time - 0.5, 41):
+        r = ref.sample(t)
+        np.testing.assert_allclose(r.ds1d, central(lambda x: ref.sample(x).s1d, t), atol=1e-6)
+        np.testing.assert_allclose(r.ds2d, central(lambda x: ref.sample(x).s2d, t), atol=1e-6)
+    with pytest.raises(MissionError) as err:
+        parse_centroid({"path": {"kind": "helix", "center": [0, 0], "radius": 1, "sweep_deg": 90, "pitch": 1},
+                        "speed": {"cruise": 0.1}}, "centroid", 2)
+    assert err.value.path == "centroid.path.kind"
