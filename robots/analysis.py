@@ -83,6 +83,14 @@ class GainCondition:
     basis:       which Lyapunov function gave lambda_PM and lambda_Qm.
     worst_index: for the switching condition, the index (in the list given) of the
                  Laplacian with the smallest lambda_Qm; None otherwise.
+    required_ko_symmetric: eq. 44 only (None for eq. 32): the bound from the symmetric
+                 form of eq. (43). The quadratic form of V' has the cross terms
+                 -rho_1c z1 z2 - rho_2c z1 z3, whose symmetric matrix has -rho_2c/2 in
+                 both (1, 3) and (3, 1); the paper's eq. (43) prints -rho_1c/2 in (1, 3),
+                 and eq. (44) is the determinant of that non-symmetric matrix. The
+                 symmetric matrix is positive definite iff
+                 k_o lambda_Qm - 4 N^2 lambda_PM k_c > rho_1c^2/(4 k_1c) + rho_2c^2/(4 k_2c)
+                 (Schur complement), stricter than eq. (44) whenever rho_2c > rho_1c.
     """
 
     required_ko: float
@@ -94,6 +102,14 @@ class GainCondition:
     equation: str
     basis: str = ""
     worst_index: int | None = None
+    required_ko_symmetric: float | None = None
+
+    @property
+    def satisfied_symmetric(self) -> bool | None:
+        """given_ko > required_ko_symmetric; None for eq. 32."""
+        if self.required_ko_symmetric is None:
+            return None
+        return bool(self.given_ko > self.required_ko_symmetric)
 
 
 @dataclass(frozen=True)
@@ -309,6 +325,7 @@ def _condition(N: int, gains: Gains, kind: str, lam_pm: float, lam_qm: float,
     k1, k2, ko = float(gains.centroid), float(gains.formation), float(gains.observer)
     k_c = np.sqrt(N) * k1 + k2
     bound = 4.0 * N**2 * lam_pm * k_c
+    symmetric = None
     if kind == "unsaturated":
         equation = "32"
     else:
@@ -317,11 +334,15 @@ def _condition(N: int, gains: Gains, kind: str, lam_pm: float, lam_qm: float,
         coupling = nu2(N) * nu2_prime(N) if N >= 2 else 0.0
         rho1 = np.sqrt(N) * k1 + coupling * k2
         rho2 = N * (nu2(N) if N >= 2 else 0.0) * rho1
+        # Eq. (44) as printed (the determinant of the non-symmetric eq. 43), and the
+        # positive definiteness of eq. (43)'s symmetric form (see GainCondition).
+        symmetric = float((bound + rho1**2 / (4.0 * k1) + rho2**2 / (4.0 * k2)) / lam_qm)
         bound += rho1**2 / (4.0 * k1) + rho1 * rho2 / (4.0 * k2)
     required = float(bound / lam_qm)
     return GainCondition(required_ko=required, given_ko=ko, lambda_PM=float(lam_pm),
                          lambda_Qm=float(lam_qm), k_c=float(k_c), satisfied=bool(ko > required),
-                         equation=equation, basis=basis, worst_index=worst)
+                         equation=equation, basis=basis, worst_index=worst,
+                         required_ko_symmetric=symmetric)
 
 
 # ------------------------------------------------------------------- closed loop
@@ -434,6 +455,14 @@ def analyse_schedule(graphs_with_intervals: Sequence[tuple[float, float, Graph]]
     return reports
 
 
+def _symmetric_note(c: GainCondition) -> str:
+    """Eq. 44's bound from the symmetric form of eq. 43, for the report line ('' for eq. 32)."""
+    if c.required_ko_symmetric is None:
+        return ""
+    return (f" (eq. 43 symmetric form: k_o > {c.required_ko_symmetric:.4g}, "
+            + ("satisfied)" if c.satisfied_symmetric else "not met)"))
+
+
 def format_report(reports: Sequence[GraphReport]) -> list[str]:
     """One line per topology (and a closing line for switching schedules), for the CLI."""
     lines = []
@@ -463,6 +492,7 @@ def format_report(reports: Sequence[GraphReport]) -> list[str]:
             parts.append(f"; eq. {c.equation}{where} requires k_o > {c.required_ko:.4g} "
                          f"(given {c.given_ko:g}): "
                          + ("satisfied" if c.satisfied else "conservative sufficient condition not met"))
+            parts.append(_symmetric_note(c))
             if r.switching and c.worst_index is None:
                 parts.append("; not balanced, so no guarantee across switches (section 6)")
         lines.append("".join(parts))
@@ -474,7 +504,8 @@ def format_report(reports: Sequence[GraphReport]) -> list[str]:
             lines.append(f"switching: V_o = x~'x~/2 is a common Lyapunov function (section 6); "
                          f"worst case topology[{worst}] requires k_o > {c.required_ko:.4g} "
                          f"(given {c.given_ko:g}): "
-                         + ("satisfied" if c.satisfied else "conservative sufficient condition not met"))
+                         + ("satisfied" if c.satisfied else "conservative sufficient condition not met")
+                         + _symmetric_note(c))
         else:
             lines.append("switching: section 6 needs every topology balanced and strongly connected; "
                          "the convergence proof does not cover this schedule")

@@ -47,7 +47,8 @@ def check(mission: Mission) -> CheckReport:
         cond = r.condition
         if cond is not None and not cond.satisfied:
             rep.warnings.append(f"{label}: eq. {cond.equation} asks k_o > {cond.required_ko:.4g} "
-                                f"(given {cond.given_ko:g}); a conservative sufficient condition")
+                                f"(given {cond.given_ko:g}); a conservative sufficient condition"
+                                + analysis._symmetric_note(cond))
     violations = assumption_violations(m)
     if violations:
         rep.lines.append("intervals where the paper's assumptions do not hold:")
