@@ -11,7 +11,15 @@ robots:
 sample_time: 0.3
 duration: 130
 gains: {observer: 0.6, centroid: 0.5, formation: 0.5}
-control: {law: scaled, max_speed: 0.25}
+# Eq. 46's scale factors "saturate the control input to the global maximum value of
+# 25 cm/s" (section 7.1); the paper gives no values. Here sf1 = sf2 = 0.25 / (2 sqrt 2)
+# = 0.0884 m/s, so the two saturated terms together never exceed 25 cm/s in norm, and
+# the input is at most 25 cm/s where the reference is at rest (the start, with the large
+# initial errors). The feedforward adds to it on the move: `fleet check` gives the
+# worst case (0.374 m/s in the corners); the summary counts the ticks above 25 cm/s.
+# Without `scale` the loader would pick the factors (0.0446 m/s) that guarantee 25 cm/s
+# at every tick even with the corners' feedforward, and the inputs would peak at 0.134 m/s.
+control: {law: scaled, max_speed: 0.25, scale: [0.0884, 0.0884]}
 observer: {initial: zero}
 centroid:
   path: {waypoints: [[1.4, 1.4], [1.4, 3.2], [2.8, 3.2], [2.8, 1.4]], corner_radius: 0.3}

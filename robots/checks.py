@@ -154,5 +154,8 @@ def _input_lines(m: Mission) -> list[str]:
     if m.law.kind == "saturated":
         return [f"inputs: saturated law (eq. 33-35), ||u_i|| <= {peak:.4g} m/s over the mission{sampled} "
                 "(honest bound: sqrt(dim) per component-wise tanh)"]
+    above = ("" if m.max_speed is None or peak <= m.max_speed * (1 + 1e-9) else
+             "; control.scale does not guarantee max_speed where the feedforward adds to the saturated "
+             "terms (summary.json inputs.bound_exceeded_ticks counts the ticks above it)")
     return [f"inputs: scaled law (eq. 46) with sf1 = {m.law.sf1:.4g}, sf2 = {m.law.sf2:.4g} m/s: "
-            f"||u_i|| <= {peak:.4g} m/s (max_speed {m.max_speed:g} m/s){sampled}"]
+            f"||u_i|| <= {peak:.4g} m/s (max_speed {m.max_speed:g} m/s){sampled}{above}"]

@@ -9,9 +9,11 @@ and, for unicycles, the mean localization error.
     python tools/experiments_table.py runs/campaigns/experiment1-unicycle/*/ runs/e2u
     python tools/experiments_table.py --moving runs/campaigns/experiment1-unicycle/*/
 
-With --moving: the errors while the centroid travels, from 30 s (after the initial
-transient) to the end of its path (when the robots come to rest, the last 10 % of the
-mission no longer depends on the speed).
+With --moving: the errors while the centroid travels the same part of the path at
+every speed: from MOVING_FROM metres of path (the first corner of experiment 1's U,
+after the straight start) to the end of the path (when the robots come to rest, the
+last 10 % of the mission no longer depends on the speed). The table gives the window's
+times, which depend on the speed.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from runtime.runs import load_run  # noqa: E402
+
+MOVING_FROM = 1.5  # [m] of path: where experiment 1's first corner begins
 
 
 def row(run_dir: Path) -> dict[str, float | str]:
@@ -71,16 +75,19 @@ def moving_row(run_dir: Path) -> str:
     m = run.channel("/fleet/metrics")
     t = m["t"]
     mission = parse(read_yaml(run_dir / "mission.yaml"))
-    end = mission.reference.centroid.end_time
-    w = (t >= 30.0) & (t <= end)
-    return (f"| {run.mission.get('name')} [{run_dir.name}] | {end:.0f} | {100 * m['formation_error'][w].mean():.2f} | "
+    c = mission.reference.centroid
+    end = c.end_time
+    s = np.array([c.profile.at(float(v))[0] for v in t])
+    w = (s >= MOVING_FROM) & (t <= end)
+    return (f"| {run.mission.get('name')} [{run_dir.name}] | {t[w][0]:.1f}-{end:.1f} | "
+            f"{100 * m['formation_error'][w].mean():.2f} | "
             f"{100 * m['formation_error'][w].max():.2f} | {100 * m['centroid_error'][w].mean():.2f} | "
             f"{100 * np.nanmean(m['estimation_errors'][w]):.2f} |")
 
 
 def main(argv: list[str]) -> int:
     if argv and argv[0] == "--moving":
-        print("| run | path ends [s] | formation mean [cm] | formation max [cm] | centroid mean [cm] | "
+        print("| run | window (path from 1.5 m to its end) [s] | formation mean [cm] | formation max [cm] | centroid mean [cm] | "
               "estimation per robot mean [cm] |")
         print("|---|---|---|---|---|---|")
         for d in argv[1:]:

@@ -61,6 +61,7 @@ def test_theorem1_errors_decay_exponentially_on_a_fixed_directed_ring(tmp_path: 
 
 def test_scaled_law_never_exceeds_max_speed(tmp_path: Path) -> None:
     raw = yaml.safe_load((CONFIGS / "experiment1_saturated.yaml").read_text())
+    raw["control"].pop("scale")  # the loader's factors, which guarantee max_speed
     res, m = run(tmp_path, raw)
     assert np.nanmax(m["input_norms"]) <= 0.25 + 1e-12
     assert res.summary["inputs"]["bound_exceeded_ticks"] == 0
