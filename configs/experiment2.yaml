@@ -18,7 +18,14 @@ centroid:
   speed: {cruise: 0.1, accel: 0.02, start: 5}
 formation:
   - {at: 0, shape: {kind: line, spacing: 0.4, axis: y}, heading: path}
-  - {at: 90, shape: {kind: circle, radius: 0.5}, heading: path, blend: 30}
+  # The circle's corners are assigned so that no two robots cross in the blend: the
+  # line's outer robots (0 and 4) take the corners at 252 and 108 deg, the middle one
+  # (2) the back (180 deg), robots 1 and 3 the front pair (324 and 36 deg). With robot k
+  # at corner k (72 k deg) robots 3 and 4 met in the blend (0.05 mm apart in the
+  # reference) and avoidance acted from 98 to 113 s; now the desired positions keep at
+  # least 0.37 m apart (tests/robots/test_experiments_paper.py). The paper does not say
+  # which robot takes which place: a guess.
+  - {at: 90, shape: {kind: circle, radius: 0.5, phase_deg: 180, slots: [1, 2, 0, 3, 4]}, heading: path, blend: 30}
 topology:
   - {at: 0, preset: bidirectional_line}
   - {at: 105, preset: ring}

@@ -599,10 +599,18 @@ def v_offsets(n_robots: int, dims: int, spacing: float, angle_deg: float) -> np.
     return centred(p)
 
 
-def circle_offsets(n_robots: int, dims: int, radius: float, phase_deg: float = 0.0) -> np.ndarray:
-    """(N, n) regular polygon: robot k at angle phase_deg + 360 k / N [deg] from body +x,
-    counter-clockwise, at ``radius`` [m] from the centre (re-centred for N = 1)."""
-    phi = math.radians(phase_deg) + _TWO_PI * np.arange(n_robots) / n_robots
+def circle_offsets(n_robots: int, dims: int, radius: float, phase_deg: float = 0.0,
+                   slots: Sequence[int] | None = None) -> np.ndarray:
+    """(N, n) regular polygon: robot k at angle phase_deg + 360 slots[k] / N [deg] from
+    body +x, counter-clockwise, at ``radius`` [m] from the centre (re-centred for N = 1).
+
+    slots: a permutation of 0..N-1, the corner each robot takes; default robot k at
+    corner k. Choosing it lets a blend from another shape avoid robots crossing.
+    """
+    order = np.arange(n_robots) if slots is None else np.asarray(slots, dtype=int)
+    if sorted(order.tolist()) != list(range(n_robots)):
+        raise ValueError(f"slots must be a permutation of 0..{n_robots - 1}, got {list(order)}")
+    phi = math.radians(phase_deg) + _TWO_PI * order / n_robots
     p = np.zeros((n_robots, dims))
     p[:, 0] = radius * np.cos(phi)
     p[:, 1] = radius * np.sin(phi)
@@ -1008,7 +1016,15 @@ def _parse_shape(raw: Any, path: str, n_robots: int, dims: int) -> tuple[str, np
     elif kind == "circle":
         radius = sec.number("radius", lo=0.0, lo_open=True)
         phase = sec.number("phase_deg", 0.0)
-        p = circle_offsets(n_robots, dims, radius, phase)
+        slots = None
+        if sec.has("slots"):
+            sp = sec.path_of("slots")
+            slots = [schema.integer(v, schema.join(sp, k), lo=0, hi=n_robots - 1)
+                     for k, v in enumerate(schema.sequence(sec.get("slots"), sp))]
+            if sorted(slots) != list(range(n_robots)):
+                raise schema.fail(sp, f"a permutation of 0..{n_robots - 1} (the corner of each robot, "
+                                  "one robot per corner)", slots)
+        p = circle_offsets(n_robots, dims, radius, phase, slots)
     else:
         op = sec.path_of("offsets")
         items = schema.sequence(sec.get("offsets"), op)
