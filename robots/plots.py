@@ -461,6 +461,65 @@ _DRAWERS = {
 }
 
 
+def _paths_3d(data: _Data) -> Figure | None:
+    """``paths3d.png``, for n = 3 only: true paths (thick), the desired centroid path
+    (dashed) and the desired formation at a few instants in a 3D view, beside the
+    x-z and y-z projections (``paths.png`` is the x-y projection)."""
+    if data.n != 3 or not data.states:
+        return None
+    n, N = data.n, data.N
+    fig = Figure(figsize=(13.0, 5.0), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    side = [fig.add_subplot(1, 3, 2), fig.add_subplot(1, 3, 3)]
+    views = ((0, 2), (1, 2))
+    colors = _colors(len(data.ids))
+    handles: list[Any] = []
+    for c, i in zip(colors, data.ids, strict=True):
+        pos = data.field(data.states[i], "true_position", n)
+        if pos is None:
+            continue
+        (line,) = ax3.plot(pos[:, 0], pos[:, 1], pos[:, 2], color=c, lw=_THICK * 0.7, label=f"robot {i}")
+        for ax, (a, b) in zip(side, views, strict=True):
+            ax.plot(pos[:, a], pos[:, b], color=c, lw=_THICK * 0.7)
+            ax.plot(pos[0, a], pos[0, b], marker="o", color=c, ms=4, ls="none")
+        if len(handles) < _MAX_LEGEND - 2:
+            handles.append(line)
+    sigma1 = data.field(data.reference, "sigma1_d", n)
+    if sigma1 is not None:
+        (line,) = ax3.plot(sigma1[:, 0], sigma1[:, 1], sigma1[:, 2], color="k", lw=1.2, ls="--",
+                           label="desired centroid")
+        for ax, (a, b) in zip(side, views, strict=True):
+            ax.plot(sigma1[:, a], sigma1[:, b], color="k", lw=1.2, ls="--")
+        handles.append(line)
+    desired = data.field(data.reference, "desired_positions", N * n)
+    if desired is not None:
+        valid = np.flatnonzero(~np.isnan(desired).any(axis=1))
+        shape = desired.reshape(-1, N, n)
+        picks = valid[np.linspace(0, valid.size - 1, _SNAPSHOTS).round().astype(int)] if valid.size else []
+        for k in dict.fromkeys(int(p) for p in picks):
+            snap = shape[k]
+            ax3.plot(snap[:, 0], snap[:, 1], snap[:, 2], color="0.25", lw=0.8, marker="o", ms=4, mfc="white")
+            for ax, (a, b) in zip(side, views, strict=True):
+                ax.plot(snap[:, a], snap[:, b], color="0.25", lw=0.8, marker="o", ms=4, mfc="white")
+        handles.append(Line2D([], [], color="0.25", lw=0.8, marker="o", ms=4, mfc="white", label="desired formation"))
+    ax3.set_xlabel("x [m]")
+    ax3.set_ylabel("y [m]")
+    ax3.set_zlabel("z [m]")
+    for ax, (a, b) in zip(side, views, strict=True):
+        ax.set_xlabel(f"{_AXES[a]} [m]")
+        ax.set_ylabel(f"{_AXES[b]} [m]")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{data.name}: robot paths in 3D and their x-z, y-z projections")
+    _legend(side[-1], handles)
+    return fig
+
+
+FIGURES = (*FIGURES, "paths3d.png")
+_DRAWERS["paths3d.png"] = _paths_3d
+
+
 def make_figures(run: Run | str | os.PathLike[str], *, observer: int | None = None) -> dict[str, Figure]:
     """The paper's figures of a run as matplotlib figures, keyed by file name.
 

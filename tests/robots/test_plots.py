@@ -16,7 +16,7 @@ from runtime.recorder import Recorder, infer_schema
 from runtime.runs import load_run
 
 # The figures every formation run has; localization.png needs a unicycle's telemetry.
-CORE = tuple(f for f in FIGURES if f != "localization.png")
+CORE = tuple(f for f in FIGURES if f not in ("localization.png", "paths3d.png"))  # unicycle, n = 3 only
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -217,7 +217,7 @@ def test_plot_run_handles_large_three_dimensional_fleets(tmp_path: Path) -> None
     (ax,) = figures["paths.png"].get_axes()
     assert len(_lines(ax, 2.4)) == 12
     assert len(_lines(ax, 0.9)) == 12
-    _assert_pngs(plot_run(run_dir, observer=3), run_dir / "figures")
+    _assert_pngs(plot_run(run_dir, observer=3), run_dir / "figures", (*CORE, "paths3d.png"))
 
 
 def test_plot_run_skips_figures_whose_channels_are_missing(tmp_path: Path) -> None:
