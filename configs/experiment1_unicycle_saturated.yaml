@@ -7,9 +7,14 @@ seed: 1
 robots:
   count: 5
   dims: 2
+  # GUESS: the paper gives no initial positions; scattered around the start of the path,
+  # 0.3-0.5 m away, so that the initial transient is visible as in its Fig. 3-5.
   initial: [[0.9, 1.0], [1.2, 0.8], [1.6, 0.9], [1.9, 1.2], [1.3, 1.7]]
+# Paper: "a sample time of approx 300 ms" (section 7).
 sample_time: 0.3
+# GUESS: not given; the centroid arrives at about 100 s, then 30 s at rest.
 duration: 130
+# Paper: k_o = 0.6, k_1c = 0.5, k_2c = 0.5 (section 7.1; experiment 2 "as in the previous case").
 gains: {observer: 0.6, centroid: 0.5, formation: 0.5}
 # Eq. 46's scale factors "saturate the control input to the global maximum value of
 # 25 cm/s" (section 7.1); the paper gives no values. Here sf1 = sf2 = 0.25 / (2 sqrt 2)
@@ -20,18 +25,33 @@ gains: {observer: 0.6, centroid: 0.5, formation: 0.5}
 # Without `scale` the loader would pick the factors (0.0446 m/s) that guarantee 25 cm/s
 # at every tick even with the corners' feedforward, and the inputs would peak at 0.134 m/s.
 control: {law: scaled, max_speed: 0.25, scale: [0.0884, 0.0884]}
+# Paper: the estimates start at zero (section 7.1).
 observer: {initial: zero}
 centroid:
+  # Paper: a U from [1.4, 1.4] to [2.8, 1.4], "about 5 m". GUESS: the two waypoints
+  # [1.4, 3.2], [2.8, 3.2] (5.0 m of segments) and the 0.3 m corner arcs; the paper's
+  # curves take 70-110 s, ours 32-42 s and 58-67 s.
   path: {waypoints: [[1.4, 1.4], [1.4, 3.2], [2.8, 3.2], [2.8, 1.4]], corner_radius: 0.3}
+  # Paper: trapezoidal, 5 cm/s cruise. GUESS: the acceleration 0.01 m/s^2 (5 s ramps) and
+  # no start delay (speed.start 0): the paper gives neither.
   speed: {cruise: 0.05, accel: 0.01}
 formation:
+  # Paper: a V that turns with the path. GUESS: 0.3 m between neighbours and a 90 deg
+  # opening (the paper gives no size); robot 2 at the tip.
   - {at: 0, shape: {kind: v, spacing: 0.3, angle_deg: 90}, heading: path}
 topology:
+  # Paper: directed graphs switching at 57 s (its Fig. 2, [0, 57] s and [57, 80] s). GUESS:
+  # a directed ring and its reverse (the figure's edges are not in the text); the reverse
+  # ring is kept to the end.
   - {at: 0, edges: [[0, 1], [1, 2], [2, 3], [3, 4], [4, 0]]}
   - {at: 57, preset: reverse_ring}
 plant:
   model: unicycle
+  # GUESS: the room's size and walls (the paper shows no map); the avoidance distance
+  # (plant.avoidance, default 0.10 m from the body's edge; the paper: "certain thresholds")
+  # and the odometry noise are guesses too.
   arena: room1
+  # GUESS: the robots' initial headings (not given).
   initial_heading_deg: 90
   # One scan processed per control period, as in the paper (its 300 ms sample time was
   # set by the laser and the localization); line extraction on every other beam.
