@@ -6,8 +6,8 @@ generates their desired values sigma_1d(t), sigma_2d(t) and the time derivatives
 control laws feed forward (eq. 18-20, 33-35, 46):
 
 * the centroid moves along an arc-length parametrised path (polyline with optional
-  circular corner arcs, circular arc, or straight line) with a trapezoidal speed
-  profile s(t);
+  circular corner arcs, circular arc, helix, straight line, or a list of these joined
+  with the same tangent) with a trapezoidal speed profile s(t);
 * the formation is a schedule of shapes (line, V, circle, explicit offsets) given as
   zero-mean body-frame offsets P (N, n), blended with a C1 smoothstep between entries,
   and rotated about z by a heading that is fixed or follows the path tangent. The
