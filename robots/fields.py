@@ -91,8 +91,9 @@ document(
 
 doc_section("centroid", "`centroid:`", order=50)
 document(
-    F("centroid.path", "mapping", R, "the path, parametrised by arc length"),
-    F("centroid.path.kind", "`polyline` \\| `arc` \\| `line`", "polyline", "shape of the path"),
+    F("centroid.path", "mapping, or a list of pieces", R, "the path, parametrised by arc length; a list of pieces "
+      "is travelled one after the other (below)"),
+    F("centroid.path.kind", "`polyline` \\| `arc` \\| `line` \\| `helix`", "polyline", "shape of the path (of a piece)"),
     F("centroid.path.waypoints", "list of n-vectors, at least 1", R, "points visited in order; consecutive "
       "waypoints must differ; a single waypoint is a stationary centroid (then `speed` may be left out)", "m",
       when="kind: polyline"),
@@ -103,11 +104,13 @@ document(
       "each arc lies in the plane of its two segments", "m", when="kind: polyline"),
     F("centroid.path.center", "n-vector", R, "center of the circle (the arc lies in the xy plane, at the center's "
       "height when n = 3)", "m", when="kind: arc"),
-    F("centroid.path.radius", "number > 0", R, "radius", "m", when="kind: arc"),
+    F("centroid.path.radius", "number > 0", R, "{f}", "m", when="kind: arc"),
     F("centroid.path.start_deg", "number", 0, "angle of the start point seen from the center, from the x axis",
-      "deg", when="kind: arc"),
+      "deg", when="kind: arc or helix"),
     F("centroid.path.sweep_deg", "number != 0", R, "angle travelled; positive is counter-clockwise; more than 360 "
-      "makes several laps", "deg", when="kind: arc"),
+      "makes several laps", "deg", when="kind: arc or helix"),
+    F("centroid.path.pitch", "number", R, "height climbed per full turn (negative descends), about the vertical "
+      "axis through `center`, from the center's height; n = 3 only", "m", when="kind: helix"),
     F("centroid.path.from", "n-vector", R, "start point", "m", when="kind: line"),
     F("centroid.path.to", "n-vector, != `from`", R, "end point", "m", when="kind: line"),
     F("centroid.speed", "mapping", Text("required, unless the path is a single waypoint"),
@@ -143,8 +146,11 @@ document(
       "angle_deg/2 with the body -x axis", "deg", when="kind: v"),
     F("formation[].shape.radius", "number > 0", R, "distance of every robot from the centre (a regular polygon)",
       "m", when="kind: circle"),
-    F("formation[].shape.phase_deg", "number", 0, "angle of robot 0 from the body x axis", "deg",
+    F("formation[].shape.phase_deg", "number", 0, "angle of corner 0 from the body x axis", "deg",
       when="kind: circle"),
+    F("formation[].shape.slots", "permutation of 0..N-1", Text("robot k at corner k"), "the corner each robot "
+      "takes (robot k at phase_deg + 360 slots[k] / N): choose it so that robots do not cross while blending in "
+      "from another shape", when="kind: circle"),
     F("formation[].shape.offsets", "list of exactly N n-vectors", R, "body-frame position of each robot, in id "
       "order; re-centred to zero mean (only relative positions matter), so adding a constant to all of them "
       "changes nothing; no two may be equal", "m", when="kind: offsets"),
