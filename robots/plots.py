@@ -15,14 +15,23 @@ the style of section 7 of Antonelli et al.:
 - ``formation.png`` (Fig. 9): desired (thin) and actual (thick) components of
   sigma_2 (eq. 5).
 
+Every time plot leaves a gap where a robot was down (a kill until its restart, or
+samples more than one sample time apart: :func:`gapped`) and marks the run's events
+(:func:`run_events`): kills, restarts, stalls and blocks from ``/faults/events``,
+topology switches from the mission's topology schedule, and formation switches and
+blends from its formation schedule. ``paths.png`` draws the arena's walls when the
+plant has one. Legends name every robot (in columns for large fleets).
+
 Figures are drawn on matplotlib ``Figure`` objects with the Agg canvas, so the
 global pyplot state and the user's backend are never touched.
 """
 
 from __future__ import annotations
 
+import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +43,7 @@ from matplotlib.lines import Line2D
 
 from runtime.runs import Run, load_run
 
-__all__ = ["FIGURES", "make_figures", "plot_run"]
+__all__ = ["FIGURES", "Event", "down_intervals", "gapped", "make_figures", "plot_run", "run_events"]
 
 FIGURES = ("paths.png", "estimation_error.png", "task_errors.png", "inputs.png", "formation.png",
            "localization.png")
@@ -46,6 +55,9 @@ _THIN = 0.9
 _MAX_LEGEND = 10
 _SNAPSHOTS = 4
 _STYLES = ("-", "--", ":")
+_MAX_ROBOTS_LISTED = 40
+"""Legends name every robot up to this many (in columns); beyond, one entry says how colour maps to id."""
+_LEGEND_ROWS = 20
 
 
 # -- reading the run -------------------------------------------------------------
@@ -69,6 +81,24 @@ class _Data:
         if observer is None:
             observer = self.ids[0] if self.ids else 0
         self.observer = observer
+        T = mission.get("sample_time")
+        self.T = float(T) if isinstance(T, int | float) and not isinstance(T, bool) and T > 0 else None
+        self.events = run_events(run)
+        self.t_end = _t_end(self)
+        self.down = down_intervals(self.events, self.t_end)
+        plant = mission.get("plant")
+        self.arena = None
+        if isinstance(plant, dict) and plant.get("arena") is not None:
+            from robots.arenas import ARENAS
+
+            self.arena = ARENAS.get(str(plant.get("arena")))
+
+    def robot_series(self, i: int, t: np.ndarray, y: np.ndarray, state: bool = True
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Robot i's series with breaks where it was down (see :func:`gapped`); ``state``: the
+        samples come from its own ``/robot/<i>/state`` records (which may be marked down)."""
+        marked = _marked_down(self.states[i]) if state and i in self.states else None
+        return gapped(t, y, self.T, self.down.get(i, ()), marked)
 
     def _infer_dims(self) -> int:
         for state in self.states.values():
@@ -104,6 +134,183 @@ def _int_or(value: Any, fallback: int) -> int:
     if isinstance(value, int) and not isinstance(value, bool) and value > 0:
         return value
     return fallback
+
+
+# -- events and dead intervals ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened in a run, drawn on every time plot.
+
+    kind: ``kill`` | ``restart`` | ``stall`` | ``block`` | ``topology`` | ``formation``
+    (and any other kind recorded on ``/faults/events``); t: when [s]; end: when an
+    interval event (a stall, a block, a formation blend) ends [s], else None; robot:
+    the robot concerned, None for the whole fleet; label: what the legend says.
+    """
+
+    kind: str
+    t: float
+    end: float | None = None
+    robot: int | None = None
+    label: str = ""
+
+
+# Marker styles: (colour, line style); intervals are drawn as bands of the colour.
+_EVENT_STYLE = {
+    "kill": ("tab:red", "-"),
+    "restart": ("tab:green", "-"),
+    "stall": ("tab:orange", "-"),
+    "block": ("tab:brown", "-"),
+    "topology": ("0.45", ":"),
+    "formation": ("tab:purple", "--"),
+}
+_EVENT_NAMES = {
+    "kill": "robot killed",
+    "restart": "robot restarted",
+    "stall": "robot stalled",
+    "block": "robot blocked",
+    "topology": "topology switch",
+    "formation": "formation switch / blend",
+}
+_TIME_EPS = 1e-9
+
+
+def _schedule_events(mission: Any) -> list[Event]:
+    """Topology switches and formation switches/blends of a parsed mission."""
+    out: list[Event] = []
+    topo = getattr(mission, "topology", None)
+    for t in list(getattr(topo, "times", ()))[1:]:
+        out.append(Event("topology", float(t), label=f"topology switch at {float(t):g} s"))
+    ref = getattr(mission, "reference", None)
+    form = getattr(ref, "formation", None)
+    for e in list(getattr(form, "entries", ()))[1:]:
+        at, blend = float(e.at), float(getattr(e, "blend", 0.0))
+        out.append(Event("formation", at, at + blend if blend > 0 else None,
+                         label=f"formation {getattr(e, 'kind', '')} from {at:g} s".strip()))
+    return out
+
+
+def _raw_schedule_events(raw: Mapping[str, Any]) -> list[Event]:
+    """The same from an unparsed mission mapping (a mission the app cannot load any more)."""
+    out: list[Event] = []
+    for key, kind in (("topology", "topology"), ("formation", "formation")):
+        entries = raw.get(key)
+        if not isinstance(entries, list):
+            continue
+        for e in entries[1:]:
+            at = e.get("at") if isinstance(e, dict) else None
+            if isinstance(at, int | float) and not isinstance(at, bool) and math.isfinite(at):
+                blend = e.get("blend", 0)
+                end = float(at) + float(blend) if isinstance(blend, int | float) and blend > 0 else None
+                out.append(Event(kind, float(at), end, label=f"{kind} switch at {float(at):g} s"))
+    return out
+
+
+def run_events(run: Run) -> list[Event]:
+    """The events of a run, in time order: the robot faults recorded on ``/faults/events``
+    (a stall or block lasts its fault's ``duration`` from the mission), the topology
+    switches and the formation switches and blends of the mission's schedules."""
+    out: list[Event] = []
+    raw = run.mission if isinstance(run.mission, dict) else {}
+    durations: dict[tuple[str, int], list[tuple[float, float]]] = {}
+    faults = raw.get("faults")
+    for f in faults if isinstance(faults, list) else []:
+        if isinstance(f, dict) and f.get("kind") in ("stall", "block"):
+            try:
+                durations.setdefault((str(f["kind"]), int(f["robot"])), []).append(
+                    (float(f["at"]), float(f.get("duration", 0.0))))
+            except (KeyError, TypeError, ValueError):
+                continue
+    if run.has("/faults/events"):
+        ev = run.channel("/faults/events")
+        kinds, robots = ev.get("kind"), ev.get("robot")
+        details = ev.get("detail")
+        for k in range(ev["t"].size):
+            kind = str(kinds[k]) if kinds is not None else "event"
+            if kind == "clock_offset":
+                continue  # a property of a robot's clock, not a moment of the run
+            t = float(ev["t"][k])
+            robot = None
+            if robots is not None:
+                r = robots[k]
+                robot = int(r) if r is not None and np.isfinite(float(r)) else None
+            end = None
+            for at, dur in durations.get((kind, robot if robot is not None else -1), []):
+                if at - _TIME_EPS <= t < at + dur:
+                    end = at + dur
+                    break
+            detail = str(details[k]) if details is not None and details[k] is not None else kind
+            out.append(Event(kind, t, end, robot, f"{detail} at {t:g} s"))
+    try:
+        from robots.mission import parse
+
+        out += _schedule_events(parse(raw, str(run.dir / "mission.yaml")))
+    except Exception:  # an old or partial mission.yaml: read the schedules as written
+        out += _raw_schedule_events(raw)
+    return sorted(out, key=lambda e: (e.t, e.kind))
+
+
+def down_intervals(events: Sequence[Event], t_end: float) -> dict[int, list[tuple[float, float]]]:
+    """Robot id -> the [kill, restart) intervals in which it was down (to ``t_end`` if never back)."""
+    out: dict[int, list[tuple[float, float]]] = {}
+    since: dict[int, float] = {}
+    for e in sorted(events, key=lambda e: e.t):
+        if e.robot is None:
+            continue
+        if e.kind == "kill" and e.robot not in since:
+            since[e.robot] = e.t
+        elif e.kind == "restart" and e.robot in since:
+            out.setdefault(e.robot, []).append((since.pop(e.robot), e.t))
+    for robot, t0 in since.items():
+        out.setdefault(robot, []).append((t0, max(t_end, t0)))
+    return out
+
+
+def gapped(t: np.ndarray, y: np.ndarray, sample_time: float | None = None,
+           down: Sequence[tuple[float, float]] = (), marked: np.ndarray | None = None
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` ready to draw with a break (a NaN) wherever the series has a hole.
+
+    A hole is a step between consecutive samples longer than 1.5 sample times (the
+    median step if ``sample_time`` is None), a sample inside one of the ``down``
+    intervals ``[t0, t1)``, or a sample whose ``marked`` flag is set (recorded as
+    down). Samples in a hole become NaN and a NaN row is inserted between samples
+    further apart than a sample time, so matplotlib never joins them with a line.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.array(y, dtype=float, copy=True)
+    if t.size == 0:
+        return t, y
+    hole = np.zeros(t.size, dtype=bool)
+    for t0, t1 in down:
+        hole |= (t >= t0 - _TIME_EPS) & (t < t1 - _TIME_EPS)
+    if marked is not None:
+        hole |= np.asarray(marked, dtype=bool)[: t.size]
+    y[hole] = np.nan
+    if t.size < 2:
+        return t, y
+    step = np.diff(t)
+    if sample_time is None or not (sample_time > 0):
+        positive = step[step > 0]
+        sample_time = float(np.median(positive)) if positive.size else 0.0
+    if sample_time <= 0:
+        return t, y
+    jumps = np.flatnonzero(step > 1.5 * sample_time)
+    if jumps.size == 0:
+        return t, y
+    t_mid = 0.5 * (t[jumps] + t[jumps + 1])
+    nan_row = np.full((jumps.size,) + y.shape[1:], np.nan)
+    return np.insert(t, jumps + 1, t_mid), np.insert(y, jumps + 1, nan_row, axis=0)
+
+
+def _marked_down(state: Mapping[str, np.ndarray]) -> np.ndarray | None:
+    flag = state.get("down")
+    if flag is None:
+        return None
+    if flag.dtype == object:
+        return np.array([bool(v) for v in flag])
+    return np.nan_to_num(flag.astype(float)) != 0
 
 
 # -- drawing helpers -----------------------------------------------------------------
@@ -144,8 +351,10 @@ def _legend(ax: Any, handles: Sequence[Any] | None = None, **kwargs: Any) -> Non
         handles, _ = ax.get_legend_handles_labels()
     if not handles:
         return
+    handles = list(handles)
     ax.legend(
-        handles=list(handles)[:_MAX_LEGEND],
+        handles=handles,
+        ncols=max(1, math.ceil(len(handles) / _LEGEND_ROWS)),
         loc="upper left",
         bbox_to_anchor=(1.01, 1.0),
         borderaxespad=0.0,
@@ -161,6 +370,38 @@ def _finish_time_axes(axes: Sequence[Any], t_end: float) -> None:
         if t_end > 0:
             ax.set_xlim(0.0, t_end)
     axes[-1].set_xlabel("time [s]")
+
+
+def _mark_events(ax: Any, data: _Data) -> list[Any]:
+    """Draw the run's events on a time axes (a vertical line at each, a band over its
+    duration); return one legend handle per kind drawn. Each marker's gid is
+    ``event:<kind>:<t>``."""
+    kinds: list[str] = []
+    for e in data.events:
+        color, ls = _EVENT_STYLE.get(e.kind, ("0.3", "-."))
+        gid = f"event:{e.kind}:{e.t:g}"
+        ax.axvline(e.t, color=color, ls=ls, lw=1.0, alpha=0.8, zorder=1, gid=gid)
+        if e.end is not None and e.end > e.t:
+            ax.axvspan(e.t, e.end, color=color, alpha=0.12, lw=0, zorder=0, gid=gid + ":span")
+        if e.robot is not None:  # which robot: a short tag at the top of the marker
+            ax.annotate(f"{e.kind} {e.robot}", (e.t, 1.0), xycoords=("data", "axes fraction"),
+                        xytext=(2, -2), textcoords="offset points", ha="left", va="top", rotation=90,
+                        fontsize="x-small", color=color, gid=gid + ":tag")
+        if e.kind not in kinds:
+            kinds.append(e.kind)
+    for robot, spans in data.down.items():
+        for t0, t1 in spans:
+            ax.axvspan(t0, t1, color="tab:red", alpha=0.06, lw=0, zorder=0, gid=f"down:{robot}:{t0:g}")
+    return [Line2D([], [], color=_EVENT_STYLE.get(k, ("0.3", "-."))[0], ls=_EVENT_STYLE.get(k, ("0.3", "-."))[1],
+                   lw=1.0, label=_EVENT_NAMES.get(k, k)) for k in kinds]
+
+
+def _robot_handles(data: _Data, colors: Sequence[Any], lw: float, what: str = "robot {}") -> list[Any]:
+    """One legend entry per robot (every robot, up to _MAX_ROBOTS_LISTED), else one summary entry."""
+    if len(data.ids) <= _MAX_ROBOTS_LISTED:
+        return [Line2D([], [], color=c, lw=lw, label=what.format(i)) for c, i in zip(colors, data.ids, strict=False)]
+    return [Line2D([], [], color=colors[0], lw=lw,
+                   label=f"robots {data.ids[0]}–{data.ids[-1]} (colour by id, viridis)")]
 
 
 def _t_end(data: _Data) -> float:
@@ -184,31 +425,39 @@ def _component_labels(ids: Sequence[int], n: int) -> list[str]:
 # -- the figures -----------------------------------------------------------------------
 
 
+def _draw_arena(ax: Any, data: _Data) -> list[Any]:
+    """The arena's walls (the true ones, not a robot's map); the legend handle, if drawn."""
+    if data.arena is None:
+        return []
+    for x0, y0, x1, y1 in data.arena.segments():
+        ax.plot([x0, x1], [y0, y1], color="0.25", lw=2.0, solid_capstyle="round", gid="arena")
+    return [Line2D([], [], color="0.25", lw=2.0, label=f"arena {data.arena.name} (walls)")]
+
+
 def _paths(data: _Data) -> Figure | None:
     n, N = data.n, data.N
     if not data.states:
         return None
     fig, (ax,) = _figure(9.0, 7.0)
     colors = _colors(len(data.ids))
-    per_robot = len(data.ids) <= 6
-    handles: list[Any] = []
+    handles: list[Any] = _draw_arena(ax, data)
 
     for c, i in zip(colors, data.ids, strict=True):
         pos = data.field(data.states[i], "true_position", n)
         if pos is None:
             continue
-        (line,) = ax.plot(pos[:, 0], pos[:, 1], color=c, lw=_THICK, solid_capstyle="round",
-                          label=f"robot {i}" if per_robot else None)
-        ax.plot(pos[0, 0], pos[0, 1], marker="o", color=c, ms=5, ls="none")
-        if per_robot:
-            handles.append(line)
-    if not per_robot:
-        handles.append(Line2D([], [], color="C0", lw=_THICK, label=f"true paths ({len(data.ids)} robots)"))
+        _, pos = data.robot_series(i, data.states[i]["t"], pos)
+        ax.plot(pos[:, 0], pos[:, 1], color=c, lw=_THICK, solid_capstyle="round", label=f"robot {i}")
+        first = np.flatnonzero(np.isfinite(pos).all(axis=1))
+        if first.size:
+            ax.plot(pos[first[0], 0], pos[first[0], 1], marker="o", color=c, ms=5, ls="none")
+    handles += _robot_handles(data, colors, _THICK)
     handles.append(Line2D([], [], color="0.35", marker="o", ms=5, ls="none", label="start"))
 
     estimate = data.field(data.states.get(data.observer), "estimate", N * n)
     if estimate is not None:
-        est = estimate.reshape(-1, N, n)
+        _, flat = data.robot_series(data.observer, data.states[data.observer]["t"], estimate)
+        est = flat.reshape(-1, N, n)
         for j in range(N):
             c = colors[j] if j < len(colors) else "0.5"
             ax.plot(est[:, j, 0], est[:, j, 1], color=c, lw=_THIN, alpha=0.9, ls="-")
@@ -256,30 +505,31 @@ def _estimation_error(data: _Data) -> Figure | None:
     t = metrics["t"] if metrics is not None else None
     per_t: list[tuple[int, np.ndarray, np.ndarray]] = []
     if per is not None and t is not None:
-        per_t = [(i, t, per[:, k]) for k, i in enumerate(data.ids[: per.shape[1]])]
+        per_t = [(i, *data.robot_series(i, t, per[:, k], state=False)) for k, i in enumerate(data.ids[: per.shape[1]])]
     else:
         for i in data.ids:
             e = data.field(data.states[i], "estimation_error")
             if e is not None:
-                per_t.append((i, data.states[i]["t"], e))
+                per_t.append((i, *data.robot_series(i, data.states[i]["t"], e)))
     if total is None and not per_t:
         return None
     fig, (ax,) = _figure(9.0, 4.8)
     colors = _colors(len(data.ids))
-    label_each = len(per_t) <= 8
-    for (i, ti, e), c in zip(per_t, colors, strict=False):
-        ax.plot(ti, e, color=c, lw=_THIN + 0.3,
-                label=rf"$\|x - {{}}^{{{i}}}\hat{{x}}\|$, robot {i}" if label_each else None)
-    if not label_each and per_t:
-        ax.plot([], [], color="0.5", lw=_THIN, label=r"$\|x - {}^{i}\hat{x}\|$, each robot")
+    color_of = dict(zip(data.ids, colors, strict=True))
+    for i, ti, e in per_t:
+        ax.plot(ti, e, color=color_of.get(i, "0.5"), lw=_THIN + 0.3, label=f"robot {i}")
+    handles: list[Any] = []
     if total is not None and t is not None:
-        ax.plot(t, total, color="k", lw=_THICK, label=r"$\|\tilde{x}^{*}\|$ (stacked, eq. 10)", zorder=3)
+        ax.plot(t, total, color="k", lw=_THICK, zorder=3)
+        handles.append(Line2D([], [], color="k", lw=_THICK, label=r"$\|\tilde{x}^{*}\|$ (stacked, eq. 10)"))
+    if per_t:
+        handles.append(Line2D([], [], color="none", label=r"$\|x - {}^{i}\hat{x}\|$ of robot i:"))
+        handles += _robot_handles(data, colors, _THIN + 0.3)
     ax.set_ylabel("estimation error [m]")
     ax.set_ylim(bottom=0.0)
     ax.set_title(f"{data.name}: norm of the estimation errors")
-    handles, _ = ax.get_legend_handles_labels()
-    _legend(ax, handles[-1:] + handles[:-1] if total is not None else handles)
-    _finish_time_axes([ax], _t_end(data))
+    _legend(ax, handles + _mark_events(ax, data))
+    _finish_time_axes([ax], data.t_end)
     return fig
 
 
@@ -298,12 +548,15 @@ def _task_errors(data: _Data) -> Figure | None:
     top.axhline(0.0, color="0.3", lw=0.6)
     top.set_ylabel(r"centroid error $\tilde{\sigma}_1$ [m]")
     top.set_title(f"{data.name}: task function errors")
-    _legend(top)
+    ev = _mark_events(top, data)
+    handles, _ = top.get_legend_handles_labels()
+    _legend(top, handles + ev)
     if e2 is not None:
         _components(bottom, t, e2, data, lw=1.3)
+    _mark_events(bottom, data)
     bottom.axhline(0.0, color="0.3", lw=0.6)
     bottom.set_ylabel(r"formation error $\tilde{\sigma}_2$ [m]")
-    _finish_time_axes([top, bottom], _t_end(data))
+    _finish_time_axes([top, bottom], data.t_end)
     return fig
 
 
@@ -335,19 +588,19 @@ def _inputs(data: _Data) -> Figure | None:
     for i in data.ids:
         u = data.field(data.states[i], "u", data.n)
         if u is not None:
-            lines.append((i, data.states[i]["t"], np.linalg.norm(u, axis=1)))
+            lines.append((i, *data.robot_series(i, data.states[i]["t"], np.linalg.norm(u, axis=1))))
     if not lines:
         return None
     fig, (ax,) = _figure(9.0, 4.8)
     colors = _colors(len(data.ids))
-    label_each = len(lines) <= _MAX_LEGEND
-    for (i, t, speed), c in zip(lines, colors, strict=False):
-        ax.plot(t, speed, color=c, lw=1.4, label=f"robot {i}" if label_each else None)
+    color_of = dict(zip(data.ids, colors, strict=True))
+    for i, t, speed in lines:
+        ax.plot(t, speed, color=color_of[i], lw=1.4, label=f"robot {i}")
     ax.set_ylabel(r"$\|u_i\|$ [m/s]")
     ax.set_ylim(bottom=0.0)
     ax.set_title(f"{data.name}: norm of the velocity inputs")
-    _legend(ax)
-    _finish_time_axes([ax], _t_end(data))
+    _legend(ax, _robot_handles(data, colors, 1.4) + _mark_events(ax, data))
+    _finish_time_axes([ax], data.t_end)
     return fig
 
 
@@ -377,8 +630,8 @@ def _formation(data: _Data) -> Figure | None:
                     for a in range(min(data.n, 3))]
     ax.set_ylabel(r"formation task $\sigma_2$ [m]")
     ax.set_title(f"{data.name}: desired and actual formation task function")
-    _legend(ax, handles)
-    _finish_time_axes([ax], _t_end(data))
+    _legend(ax, handles + _mark_events(ax, data))
+    _finish_time_axes([ax], data.t_end)
     return fig
 
 
@@ -388,11 +641,9 @@ def _localization(data: _Data) -> Figure | None:
     est = {i: data.field(st, "plant.est_pose", 3) for i, st in data.states.items()}
     if not any(v is not None for v in est.values()):
         return None
-    from robots.arenas import ARENAS
     from robots.plants.laser import URG04LX
 
-    plant = data.run.mission.get("plant") if isinstance(data.run.mission.get("plant"), dict) else {}
-    arena = ARENAS.get(str(plant.get("arena", "")))
+    arena = data.arena
     aspect = 1.0
     if arena is not None:
         x0, y0, x1, y1 = arena.bounds()
@@ -407,9 +658,7 @@ def _localization(data: _Data) -> Figure | None:
         fig = Figure(figsize=(14.0, 6.0), dpi=_DPI, layout="constrained")
         FigureCanvasAgg(fig)
         ax, ax_err = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.3, 1.0]})
-    if arena is not None:
-        for x0, y0, x1, y1 in arena.segments():
-            ax.plot([x0, x1], [y0, y1], color="0.25", lw=2.0, solid_capstyle="round")
+    map_handles = _draw_arena(ax, data)
     colors = _colors(len(data.ids))
     scan_drawn = False
     for c, i in zip(colors, data.ids, strict=True):
@@ -418,11 +667,13 @@ def _localization(data: _Data) -> Figure | None:
         e = est[i]
         if true is None or e is None:
             continue
-        ax.plot(true[:, 0], true[:, 1], color=c, lw=_THICK, label=f"robot {i} true")
-        ax.plot(e[:, 0], e[:, 1], color=c, lw=_THIN, ls="--", label=f"robot {i} EKF")
         t = st["t"]
-        ax_err.plot(t, np.hypot(e[:, 0] - true[:, 0], e[:, 1] - true[:, 1]) * 100, color=c, lw=1.2,
-                    label=f"robot {i}")
+        _, true_g = data.robot_series(i, t, true)
+        _, e_g = data.robot_series(i, t, e)
+        ax.plot(true_g[:, 0], true_g[:, 1], color=c, lw=_THICK)
+        ax.plot(e_g[:, 0], e_g[:, 1], color=c, lw=_THIN, ls="--")
+        t_g, err = data.robot_series(i, t, np.hypot(e[:, 0] - true[:, 0], e[:, 1] - true[:, 1]) * 100)
+        ax_err.plot(t_g, err, color=c, lw=1.2, label=f"robot {i}")
         scans = st.get("plant.scan")
         if not scan_drawn and scans is not None and scans.dtype != object and scans.ndim == 2:
             rows = np.flatnonzero(np.isfinite(scans).any(axis=1))
@@ -435,19 +686,24 @@ def _localization(data: _Data) -> Figure | None:
                 at = data.field(st, "plant.scan_pose", 3)
                 x, y, th = at[k] if at is not None and np.isfinite(at[k]).all() else true[k]
                 ok = np.isfinite(r)
-                ax.scatter(x + r[ok] * np.cos(th + ang[ok]), y + r[ok] * np.sin(th + ang[ok]), s=4,
-                           color=c, alpha=0.6, label=f"laser scan of robot {i} at t = {t[k]:.0f} s")
+                sc = ax.scatter(x + r[ok] * np.cos(th + ang[ok]), y + r[ok] * np.sin(th + ang[ok]), s=4,
+                                color=c, alpha=0.6, label=f"laser scan of robot {i} at t = {t[k]:.0f} s")
+                map_handles.append(sc)
                 scan_drawn = True
+    map_handles += [Line2D([], [], color="0.3", lw=_THICK, label="true path"),
+                    Line2D([], [], color="0.3", lw=_THIN, ls="--", label="EKF estimate")]
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title(f"{data.name}: true paths and localization estimates")
-    _legend(ax)
+    _legend(ax, map_handles + _robot_handles(data, colors, _THICK))
     ax_err.set_xlabel("time [s]")
     ax_err.set_ylabel("localization error ||x_EKF - x|| [cm]")
     ax_err.set_title("localization error")
     ax_err.grid(True, alpha=0.3)
-    _legend(ax_err)
+    _legend(ax_err, _robot_handles(data, colors, 1.2) + _mark_events(ax_err, data))
+    if data.t_end > 0:
+        ax_err.set_xlim(0.0, data.t_end)
     return fig
 
 

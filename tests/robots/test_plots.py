@@ -210,10 +210,11 @@ def test_plot_run_handles_large_three_dimensional_fleets(tmp_path: Path) -> None
     run_dir = tmp_path / "big"
     write_synthetic_run(run_dir, N=12, n=3, ticks=40)
     figures = make_figures(run_dir, observer=3)
-    for name, fig in figures.items():
-        for ax in fig.get_axes():
-            legend = ax.get_legend()
-            assert legend is None or len(legend.get_texts()) <= 10, name
+    for name in ("paths.png", "estimation_error.png", "inputs.png"):
+        # Legends name every robot, however many there are (in columns).
+        (ax,) = figures[name].get_axes()
+        texts = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert [f"robot {i}" for i in range(12)] == [t for t in texts if t.startswith("robot ")], name
     (ax,) = figures["paths.png"].get_axes()
     assert len(_lines(ax, 2.4)) == 12
     assert len(_lines(ax, 0.9)) == 12
