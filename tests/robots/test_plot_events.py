@@ -59,25 +59,32 @@ def _assert_gap(t: np.ndarray, y: np.ndarray, t0: float, t1: float) -> None:
     inside = (t > t0 + 1e-9) & (t < t1 - 1e-9)
     assert inside.any(), "the break is drawn inside the dead interval"
     assert not np.isfinite(y[inside]).any()
-    assert np.isfinite(y[t < t0 - 1e-9]).any() and np.isfinite(y[t >= t1 - 1e-9]).any()
+    assert np.isfinite(y[t < t0 - 1e-9]).any()
+    assert np.isfinite(y[t >= t1 - 1e-9]).any()
 
 
 def test_gapped_inserts_a_break_between_samples_more_than_a_sample_time_apart() -> None:
     t = np.array([0.0, 0.3, 0.6, 3.0, 3.3])
     y = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
     tg, yg = gapped(t, y, 0.3)
-    assert tg.shape == (6,) and yg.shape == (6,)
-    assert np.isnan(yg[3]) and 0.6 < tg[3] < 3.0
+    assert tg.shape == (6,)
+    assert yg.shape == (6,)
+    assert np.isnan(yg[3])
+    assert 0.6 < tg[3] < 3.0
     np.testing.assert_array_equal(yg[np.isfinite(yg)], y)
     # Regular samples are left alone; 2-D series get a NaN row.
     t2, y2 = gapped(np.arange(5) * 0.3, np.ones((5, 2)), 0.3)
-    assert t2.size == 5 and np.isfinite(y2).all()
+    assert t2.size == 5
+    assert np.isfinite(y2).all()
     _, y3 = gapped(t, np.ones((5, 2)), 0.3)
-    assert y3.shape == (6, 2) and np.isnan(y3[3]).all()
+    assert y3.shape == (6, 2)
+    assert np.isnan(y3[3]).all()
     # Samples inside a down interval (a fleet series that kept ticking) become NaN.
     tt = np.arange(10) * 1.0
     _, yy = gapped(tt, np.ones(10), 1.0, down=[(3.0, 6.0)])
-    assert np.isnan(yy[3:6]).all() and np.isfinite(yy[:3]).all() and np.isfinite(yy[6:]).all()
+    assert np.isnan(yy[3:6]).all()
+    assert np.isfinite(yy[:3]).all()
+    assert np.isfinite(yy[6:]).all()
 
 
 def test_down_intervals_pair_kills_with_restarts() -> None:
@@ -93,9 +100,12 @@ def test_run_events_come_from_the_recording_and_the_schedules(run_dir: Path) -> 
         by_kind.setdefault(e.kind, []).append(e)
     assert sorted(by_kind) == ["formation", "kill", "restart", "stall", "topology"]
     (kill,), (restart,), (stall,) = by_kind["kill"], by_kind["restart"], by_kind["stall"]
-    assert kill.robot == 2 and abs(kill.t - KILL) < 0.31
-    assert restart.robot == 2 and restart.t == pytest.approx(RESTART)
-    assert stall.robot == 1 and stall.end == pytest.approx(STALL + 0.9)
+    assert kill.robot == 2
+    assert abs(kill.t - KILL) < 0.31
+    assert restart.robot == 2
+    assert restart.t == pytest.approx(RESTART)
+    assert stall.robot == 1
+    assert stall.end == pytest.approx(STALL + 0.9)
     assert [e.t for e in by_kind["topology"]] == [TOPO_SWITCH]
     (form,) = by_kind["formation"]
     assert (form.t, form.end) == (FORM_AT, FORM_AT + FORM_BLEND)
