@@ -691,7 +691,13 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
 
     outcomes: dict[int, Outcome] = {}
     total = len(prepared) + len(refs.runs)
-    with LazyProgress(total, f"campaign {camp.name}", enabled=cfg.progress, unit="runs") as bar:
+    with LazyProgress(total, f"campaign {camp.name}", enabled=cfg.progress, unit="runs",
+                      interval=0.0, delay=0.0) as bar:
+        if bar.enabled and bar.plain:  # a pipe or a log: say what is coming, then one line per run
+            workers = 1 if camp.mode == "run" else max(1, min(jobs, total))
+            print(f"campaign {camp.name}: {total} runs ({len(prepared)} cases, {len(refs.runs)} references), "
+                  f"mode {camp.mode}, {workers} at a time", file=bar.stream, flush=True)
+
         def done(case: Case, res: dict[str, Any]) -> None:
             o = Outcome(case, bool(res["ok"]), str(res.get("error", "")), float(res.get("wall", 0.0)))
             o.summary = _read_summary(out_dir / case.label)
@@ -701,7 +707,10 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
             if not o.ok:
                 print(f"fleet campaign: case {case.label} failed: {o.error}", file=echo, flush=True)
             failed = sum(not x.ok for x in outcomes.values())
-            bar.update(len(outcomes), f"{failed} failed" if failed else "")
+            info = f"{failed} failed" if failed else ""
+            if bar.plain:
+                info = f"{case.label} {'ok' if o.ok else 'FAILED'} in {o.wall_time:.1f} s" + (f"; {info}" if info else "")
+            bar.update(len(outcomes), info)
 
         items = [(c, raw, out_dir / c.label) for c, raw in list(prepared) + refs.runs]
         for _, _, d in items:
