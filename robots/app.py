@@ -145,3 +145,8 @@ class FormationApp:
         from robots import plots
 
         return plots.plot_run(run_dir, out_dir)
+
+    def table(self, run_dirs: Sequence[Path], moving: bool = False, start: float | None = None) -> str:
+        from robots import table
+
+        return table.table(run_dirs, moving=moving, start=start)

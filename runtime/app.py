@@ -120,6 +120,15 @@ class CampaignApp(Protocol):
         ...
 
 
+class TableApp(Protocol):
+    """Optional method ``fleet table`` uses when an application has it."""
+
+    def table(self, run_dirs: Sequence[Path], moving: bool = False, start: float | None = None) -> str:
+        """A markdown table of the runs' results (``moving``: while the reference moves, from
+        ``start`` [s], None: the application's default), one row per run directory."""
+        ...
+
+
 def load_app(name: str | None) -> App:
     """Resolve an application by entry point name or ``module:attr``."""
     name = name or DEFAULT_APP

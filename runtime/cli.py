@@ -97,6 +97,13 @@ def _parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="write the paper's figures for a run directory")
     pl.add_argument("run", type=Path)
     pl.add_argument("--out", type=Path, help="figure directory (default RUN/figures)")
+
+    tb = sub.add_parser("table", help="a markdown table of the results of run directories (one row each)")
+    tb.add_argument("runs", type=Path, nargs="+", metavar="RUN")
+    tb.add_argument("--moving", action="store_true",
+                    help="the errors while the reference moves (from --from to the end of its path)")
+    tb.add_argument("--from", type=float, dest="start", metavar="T",
+                    help="with --moving: start of the window [s] (default: the application's)")
     return p
 
 
@@ -414,8 +421,31 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_table(args: argparse.Namespace) -> int:
+    from runtime.app import load_app
+
+    apps = set()
+    for run in args.runs:
+        if not (run / "run.mcap").is_file():
+            raise FleetError(f"{run}: not a run directory (no run.mcap)")
+        raw = missionfile.read_yaml(run / "mission.yaml") if (run / "mission.yaml").is_file() else {}
+        apps.add(raw.get("app") or None)
+    if len(apps) > 1:
+        raise FleetError(f"runs: the runs are of different applications ({', '.join(sorted(map(str, apps)))})")
+    app = load_app(apps.pop())
+    make = getattr(app, "table", None)
+    if make is None:
+        raise FleetError(f"app {app.name!r}: has no table of results")
+    if args.start is not None and not args.moving:
+        raise FleetError("--from: only with --moving")
+    sys.stdout.write(make(list(args.runs), moving=args.moving, start=args.start))
+    sys.stdout.flush()
+    return EXIT_OK
+
+
 COMMANDS = {"check": cmd_check, "sim": cmd_sim, "run": cmd_run, "agent": cmd_agent, "plot": cmd_plot,
-            "campaign": campaign.cmd_campaign, "router": cmd_router, "merge": cmd_merge}
+            "campaign": campaign.cmd_campaign, "router": cmd_router, "merge": cmd_merge,
+            "table": cmd_table}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
