@@ -348,12 +348,21 @@ def short_names(keys: Sequence[str]) -> dict[str, str]:
         rest = list(tokens[1:])
         while rest and isinstance(rest[0], int):
             rest.pop(0)
-        return format_path(rest) if rest else k
+        return _label_path(rest) if rest else _label_path(tokens)
 
     names = {k: short(k) for k in keys}
     if len(set(names.values())) < len(names):
-        return {k: k for k in keys}
+        return {k: _label_path(parse_path(k)) for k in keys}
     return names
+
+
+def _label_path(tokens: Sequence[Token]) -> str:
+    """A dotted path as it reads in a directory name: list indices join their list's name
+    (``links[0].burst.p_gb`` -> ``links0.burst.p_gb``), since brackets are not kept there."""
+    out = ""
+    for t in tokens:
+        out = f"{out}{t}" if isinstance(t, int) and out else (f"{out}.{t}" if out else str(t))
+    return out
 
 
 def _grid_label(items: Sequence[tuple[str, Any]], keys: Sequence[str]) -> str:

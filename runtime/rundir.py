@@ -288,9 +288,30 @@ def write_atomic(path: Path, data: bytes) -> Path:
     return path
 
 
+def tidy_float(value: float) -> float:
+    """``value`` without the representation noise of arithmetic (``3 * 0.3`` is
+    0.8999999999999999): its 12-significant-digit rounding when that is within 4 units in
+    the last place of it, else ``value`` itself (a number given with many digits is kept)."""
+    if not math.isfinite(value) or value == 0.0:
+        return value
+    short = float(f"{value:.12g}")
+    return short if abs(short - value) <= 4 * math.ulp(value) else value
+
+
+def _tidy(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _tidy(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_tidy(v) for v in value]
+    if isinstance(value, float):
+        return tidy_float(value)
+    return value
+
+
 def write_mission(run_dir: Path, resolved: dict[str, Any]) -> Path:
-    """Write ``mission.yaml`` atomically."""
-    return write_atomic(run_dir / "mission.yaml", yaml.safe_dump(_plain(resolved), sort_keys=False).encode())
+    """Write ``mission.yaml`` atomically, floats without arithmetic noise (:func:`tidy_float`)."""
+    return write_atomic(run_dir / "mission.yaml",
+                        yaml.safe_dump(_tidy(_plain(resolved)), sort_keys=False).encode())
 
 
 def write_json(path: Path, data: dict[str, Any]) -> Path:

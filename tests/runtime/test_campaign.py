@@ -213,6 +213,15 @@ def test_short_names_fall_back_to_full_paths_on_collision() -> None:
     assert campaign.short_names(["a.x", "b.x"]) == {"a.x": "a.x", "b.x": "b.x"}
 
 
+def test_labels_of_list_items_read_as_paths() -> None:
+    # Not links_0_.burst.p_gb: the index stays with its list's name.
+    assert campaign.short_names(["network.links[0].burst.p_gb", "seed"]) == {
+        "network.links[0].burst.p_gb": "links0.burst.p_gb", "seed": "seed"}
+    assert campaign.short_names(["network.links[0].loss", "network.links[1].loss"]) == {
+        "network.links[0].loss": "links0.loss", "network.links[1].loss": "links1.loss"}
+    assert campaign.short_names(["a[0].x", "b[0].x"]) == {"a[0].x": "a0.x", "b[0].x": "b0.x"}
+
+
 @settings(max_examples=80, deadline=None)
 @given(value=st.one_of(st.floats(allow_nan=False), st.integers(), st.text(), st.booleans(),
                        st.lists(st.dictionaries(st.text(max_size=4), st.integers(), max_size=2), max_size=3)))
