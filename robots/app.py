@@ -141,6 +141,16 @@ class FormationApp:
 
         return paired.compare_runs(run_dir, reference_dir, margin)
 
+    def parse_campaign_metrics(self, section: Any) -> Any:
+        from robots import campaign_metrics
+
+        return campaign_metrics.parse_metrics(section)
+
+    def campaign_metrics(self, run_dir: Path, spec: Any) -> dict[str, Any]:
+        from robots import campaign_metrics
+
+        return campaign_metrics.campaign_metrics(run_dir, spec)
+
     def plot(self, run_dir: Path, out_dir: Path) -> list[Path]:
         from robots import plots
 

@@ -119,6 +119,17 @@ class CampaignApp(Protocol):
         campaign's ``margin`` (None: the application's default)."""
         ...
 
+    def parse_campaign_metrics(self, section: Any) -> Any:
+        """The application's fields of a campaign's ``metrics:`` section, read from a
+        :class:`runtime.schema.Section` (the runtime's own fields already consumed); the
+        application calls ``section.done()``, and raises MissionError naming a bad field."""
+        ...
+
+    def campaign_metrics(self, run_dir: Path, spec: Any) -> dict[str, Any]:
+        """The metrics the campaign asked for (``spec``, from :meth:`parse_campaign_metrics`;
+        None when it asked for none) of one run: metric name -> number or None."""
+        ...
+
 
 class TableApp(Protocol):
     """Optional method ``fleet table`` uses when an application has it."""

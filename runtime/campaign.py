@@ -60,6 +60,7 @@ from runtime import missionfile, schema
 from runtime.errors import FleetError, MissionError
 
 EXIT_OK, EXIT_FAIL, EXIT_INVALID = 0, 1, 2
+LINKS_FAULTED, LINKS_ALL = "faulted", "all"
 MODES = ("sim", "run")
 SEED_KEY = "seed"
 CASE_AXIS = "case"
@@ -195,6 +196,10 @@ class Campaign:
     """Named overrides applied on top of each case's mission: its paired references."""
     margin: float | None = None
     """Passed to the application's ``compare_runs`` (None: the application's default)."""
+    links: str | tuple[str, ...] = LINKS_FAULTED
+    """The links whose loss the table reports: ``faulted``, ``all`` or link names ``"j->i"``."""
+    metrics: Any = None
+    """The application's part of ``metrics:`` (from its ``parse_campaign_metrics``), None if none."""
 
     @property
     def grid_keys(self) -> tuple[str, ...]:
@@ -276,6 +281,10 @@ def load_campaign(path: str | Path) -> Campaign:
         if not references:
             raise schema.fail("references", "at least one named reference", {})
     margin = root.number("margin", lo=0.0) if root.has("margin") else None
+    links: str | tuple[str, ...] = LINKS_FAULTED
+    app_metrics: Any = None
+    if root.has("metrics"):
+        links, app_metrics = _metrics(root.section("metrics"), base_raw)
 
     keys = [k for k, _ in grid]
     if root.has("sweep"):
@@ -289,7 +298,46 @@ def load_campaign(path: str | Path) -> Campaign:
     root.done()
     return Campaign(name=name, source=p, base=base, base_raw=base_raw, mode=mode, speed=speed,
                     common=common, grid=tuple(grid), cases=tuple(cases), sweep=sweep,
-                    references=tuple(references), margin=margin)
+                    references=tuple(references), margin=margin, links=links, metrics=app_metrics)
+
+
+_LINK = re.compile(r"^\s*(\d+)\s*->\s*(\d+)\s*$")
+
+
+def _metrics(sec: schema.Section, base_raw: Mapping[str, Any]) -> tuple[str | tuple[str, ...], Any]:
+    """``metrics:``: the runtime reads ``links``, the application the rest."""
+    links: str | tuple[str, ...] = LINKS_FAULTED
+    if sec.has("links"):
+        p = sec.path_of("links")
+        value = sec.get("links")
+        if value in (LINKS_FAULTED, LINKS_ALL):
+            links = value
+        else:
+            items = schema.sequence(value, p, min_len=1) if isinstance(value, list) else None
+            if items is None:
+                raise schema.fail(p, f"{LINKS_FAULTED} | {LINKS_ALL} | a list of links like '0->1' or [0, 1]", value)
+            names = []
+            for k, item in enumerate(items):
+                if isinstance(item, list) and len(item) == 2 and all(
+                        isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in item):
+                    names.append(f"{item[0]}->{item[1]}")
+                elif isinstance(item, str) and _LINK.match(item):
+                    j, i = _LINK.match(item).groups()  # type: ignore[union-attr]
+                    names.append(f"{int(j)}->{int(i)}")
+                else:
+                    raise schema.fail(schema.join(p, k), "a link like '0->1' or [0, 1]", item)
+            links = tuple(dict.fromkeys(names))
+    rest = [k for k in sec.raw if k != "links"]
+    if not rest:
+        sec.done()
+        return links, None
+    from runtime.app import load_app
+
+    parse = getattr(load_app(_app_name(base_raw, "base")), "parse_campaign_metrics", None)
+    if parse is None:
+        raise MissionError(sec.path_of(str(rest[0])), "the application computes no campaign metrics "
+                                                      "(known here: links)")
+    return links, parse(sec)
 
 
 def _parse_field(path: Any, fpath: str) -> None:
@@ -558,6 +606,8 @@ class Outcome:
     summary: dict[str, Any] = field(default_factory=dict)
     paired: dict[str, Any] = field(default_factory=dict)
     """``<reference>.<metric>`` -> value: the paired metrics against each reference."""
+    metrics: dict[str, Any] = field(default_factory=dict)
+    """The application's metrics the campaign asked for (``metrics:``)."""
 
 
 @dataclass
@@ -737,6 +787,8 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
     paired_failed = False
     if camp.references:
         paired_failed = _pair(camp, out_dir, ordered, ref_outcomes, refs, notes, echo)
+    if camp.metrics is not None:
+        paired_failed = _app_metrics(camp, out_dir, ordered, notes, echo) or paired_failed
     rows, columns = build_rows(camp, ordered)
     files = write_tables(camp, out_dir, rows, columns, ref_outcomes)
     figures: list[Path] = []
@@ -794,6 +846,26 @@ def _pair(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], ref_outcome
     return bad
 
 
+def _app_metrics(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], notes: list[str],
+                 echo: TextIO) -> bool:
+    """Fill each ok outcome's ``metrics``; return True if one could not be computed."""
+    from runtime.app import load_app
+
+    compute = load_app(_app_name(camp.base_raw, "base")).campaign_metrics  # type: ignore[attr-defined]
+    bad = False
+    for o in ordered:
+        if not o.ok:
+            continue
+        try:
+            o.metrics = dict(compute(out_dir / o.case.label, camp.metrics))
+        except Exception as exc:  # one bad run must not hide the table
+            bad = True
+            msg = f"metrics of {o.case.label} failed: {type(exc).__name__}: {exc}"
+            notes.append(msg)
+            print(f"fleet campaign: {msg}", file=echo, flush=True)
+    return bad
+
+
 def _replace_mode(camp: Campaign, mode: str) -> Campaign:
     from dataclasses import replace
 
@@ -826,11 +898,49 @@ def _count(value: Any) -> int:
     return int(value)
 
 
-def summary_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
+def link_loss(net: Mapping[str, Any], links: str | Sequence[str] = LINKS_FAULTED
+              ) -> tuple[list[str], float | None, float | None]:
+    """(link names, measured loss, configured loss) over a set of links, from the
+    ``network.links`` section of a summary: ``faulted`` (the links with a configured loss or
+    partition), ``all``, or the named links (``"j->i"``). Each link's loss is weighted by the
+    messages it carried while not cut (its offered messages x (1 - measured partition)).
+    None when no such link carried a message."""
+    per = net.get("links")
+    per = per if isinstance(per, Mapping) else {}
+
+    def val(s: Mapping[str, Any], k: str) -> float:
+        v = _num(s.get(k))
+        return v if v is not None else 0.0
+
+    if links == LINKS_ALL:
+        names = list(per)
+    elif links == LINKS_FAULTED:
+        names = [k for k, s in per.items() if isinstance(s, Mapping)
+                 and (val(s, "expected_loss") > 0 or val(s, "expected_partition") > 0)]
+    else:
+        names = [k for k in links if k in per]
+    lost = carried = expected = 0.0
+    for k in names:
+        s = per[k]
+        up = val(s, "offered") * (1.0 - val(s, "measured_partition"))
+        loss = _num(s.get("measured_loss"))
+        if up <= 0 or loss is None:
+            continue
+        carried += up
+        lost += loss * up
+        expected += val(s, "expected_loss") * up
+    if carried <= 0:
+        return names, None, None
+    return names, lost / carried, expected / carried
+
+
+def summary_metrics(summary: Mapping[str, Any], links: str | Sequence[str] = LINKS_FAULTED) -> dict[str, Any]:
     """The table's numbers from one run's summary.json.
 
     ``<error>.settled_max`` and ``<error>.peak`` for every entry of ``errors``;
-    ``input_peak``; and the fault injector's ``network`` counters (0 / None if absent).
+    ``input_peak``; the fault injector's ``network`` counters (0 / None if absent); and
+    the loss on the campaign's links (:func:`link_loss`): ``net.links`` (their names),
+    ``net.links_loss`` (measured) and ``net.links_configured_loss``.
     """
     out: dict[str, Any] = {}
     errors = summary.get("errors")
@@ -846,6 +956,10 @@ def summary_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
     out["net.offered"] = _count(net.get("offered"))
     out["net.dropped"] = _count(net.get("dropped"))
     out["net.measured_loss"] = _num(net.get("measured_loss"))
+    names, measured, configured = link_loss(net, links)
+    out["net.links"] = " ".join(names) if names else None
+    out["net.links_loss"] = measured
+    out["net.links_configured_loss"] = configured
     rec = summary.get("recovery")
     if isinstance(rec, list) and rec:
         times = [_num(r.get("recovery_time")) if isinstance(r, Mapping) else None for r in rec]
@@ -875,7 +989,8 @@ def build_rows(camp: Campaign, outcomes: Sequence[Outcome]) -> tuple[list[dict[s
     metric_cols: list[str] = []
     per: list[dict[str, Any]] = []
     for o in outcomes:
-        m = summary_metrics(o.summary) if o.summary else {}
+        m = summary_metrics(o.summary, camp.links) if o.summary else {}
+        m.update(o.metrics)
         m.update(o.paired)
         per.append(m)
         for k in m:
@@ -925,7 +1040,7 @@ def _md_cell(value: Any) -> str:
 
 def _metric_columns(columns: Sequence[str]) -> list[str]:
     start = columns.index("status") + 1
-    return [c for c in columns[start:] if c not in ("wall_time_s", "error")
+    return [c for c in columns[start:] if c not in ("wall_time_s", "error", "net.links")
             and not c.endswith((".status", ".run"))]
 
 
