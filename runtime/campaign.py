@@ -17,6 +17,9 @@ A campaign file names a base mission and the overrides that make each case::
       twin: {network.loss: 0.0}        #   the case without its fault
       no-comm: {network.loss: 1.0}     #   the case without communication
     margin: 0.01                       # passed to the application's compare_runs
+    metrics:                           # links: whose loss the table reports (runtime); the
+      links: faulted                   #   rest goes to the application's parse_campaign_metrics
+      converged_below: 0.05
 
 Override paths are dotted paths into the mission mapping with list indices
 (``formation[0].shape.spacing``); missing intermediate mappings are created.
