@@ -6,9 +6,10 @@ a plain line to stderr at most every ``interval`` seconds of wall time::
 
     sim loss: 42.0/120.0 s (35 %), est 0.012 m; 10 s elapsed, about 19 s left
 
-and one closing line (``sim loss: finished: 120.0/120.0 s in 29 s``, or ``stopped at``
-when the work ended early) if it printed anything. ``enabled=False`` prints nothing;
-None and True print as above (None: as long as there is a stderr).
+and one closing line (``sim loss: ended at 120.0/120.0 s after 29 s``; whether the
+work succeeded is for its own last line to say) if it printed anything.
+``enabled=False`` prints nothing; None and True print as above (None: as long as
+there is a stderr).
 """
 
 from __future__ import annotations
@@ -117,8 +118,7 @@ class LazyProgress:
             self._progress = None
         if self.enabled and self.plain and self._printed:
             self._printed = False
-            how = "finished" if self._done >= self.total else "stopped at"
-            self._write(f"{self.description}: {how}: {self._amount(self._done)} in "
+            self._write(f"{self.description}: ended at {self._amount(self._done)} after "
                         f"{self._clock() - self._start:.0f} s")
             self._printed = False
 

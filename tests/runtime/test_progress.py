@@ -29,7 +29,7 @@ def test_a_pipe_gets_periodic_plain_lines_and_a_closing_line() -> None:
     assert lines[0].startswith("sim demo: 1.0/100.0 s (1 %), est 0.1 m; 1 s elapsed, about 99 s left")
     assert lines[1].startswith("sim demo: 11.0/100.0 s (11 %)")
     assert lines[-2].startswith("sim demo: 100.0/100.0 s (100 %)")
-    assert lines[-1] == "sim demo: finished: 100.0/100.0 s in 100 s"
+    assert lines[-1] == "sim demo: ended at 100.0/100.0 s after 100 s"
 
 
 def test_short_work_prints_nothing_and_disabled_prints_nothing() -> None:
@@ -55,4 +55,4 @@ def test_work_stopped_early_says_so() -> None:
     lines = out.getvalue().splitlines()
     assert lines[0] == "campaign c: 1/4 runs (25 %), case-1 ok; 5 s elapsed, about 15 s left"
     assert lines[1].startswith("campaign c: 2/4 runs (50 %), case-2 ok")
-    assert lines[-1] == "campaign c: stopped at: 2/4 runs in 10 s"
+    assert lines[-1] == "campaign c: ended at 2/4 runs after 10 s"
