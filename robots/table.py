@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from runtime.errors import FleetError
 from runtime.runs import load_run
 
 STEADY_HEADER = ("| run | centroid [cm] | formation [cm] | estimation per robot, mean / worst [cm] | "
@@ -55,13 +56,22 @@ def _on_ticks(t_fleet: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndar
     return out
 
 
+def _metrics(run: Any, run_dir: Path) -> dict[str, np.ndarray]:
+    if not run.has("/fleet/metrics"):
+        raise FleetError(f"{run_dir}: the recording has no /fleet/metrics (no tick was recorded)")
+    m = run.channel("/fleet/metrics")
+    if m["t"].size == 0:
+        raise FleetError(f"{run_dir}: the recording has no tick")
+    return m
+
+
 def _label(run: Any, run_dir: Path) -> str:
     return f"{run.mission.get('name', run_dir.name)} [{run_dir.name}]"
 
 
 def steady_row(run_dir: Path) -> dict[str, Any]:
     run = load_run(run_dir)
-    m = run.channel("/fleet/metrics")
+    m = _metrics(run, run_dir)
     t = m["t"]
     window = t >= t[-1] - 0.1 * (t[-1] - t[0])
     per_robot = np.asarray(m["estimation_errors"], dtype=float)[window]  # (K, N), NaN where down
@@ -99,7 +109,7 @@ def moving_row(run_dir: Path, start: float = MOVING_START) -> dict[str, Any]:
     from robots.mission import parse
 
     run = load_run(run_dir)
-    m = run.channel("/fleet/metrics")
+    m = _metrics(run, run_dir)
     t = m["t"]
     end = parse(run.mission, str(run_dir / "mission.yaml")).reference.centroid.end_time
     w = (t >= start) & (t <= end)

@@ -62,3 +62,16 @@ def test_table_refuses_what_is_not_a_run(tmp_path: Path, capsys: pytest.CaptureF
     assert main(["table", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"fleet table: error: {tmp_path}: not a run directory (no run.mcap)"]
+
+
+def test_table_of_a_run_without_metrics_exits_2_in_one_line(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from runtime.recorder import Recorder
+
+    run = tmp_path / "robots-only"
+    with Recorder(run / "run.mcap") as rec:
+        rec.ensure_channel("/robot/0/state")
+        rec.write("/robot/0/state", 0.0, {"t": 0.0, "true_position": [0.0, 0.0]})
+    assert main(["table", str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"fleet table: error: {run}: the recording has no /fleet/metrics (no tick was recorded)"]
