@@ -1,4 +1,5 @@
-"""The formation part of ``summary.json``: settled and final errors, input peaks, convergence times."""
+"""The formation part of ``summary.json``: settled and final errors, input peaks, convergence
+times, and (unicycle plants) the contacts of the bodies with walls and with each other."""
 
 from __future__ import annotations
 
@@ -75,6 +76,77 @@ def recovery(run_dir: Path, t: np.ndarray, err: np.ndarray) -> list[dict[str, An
     return out
 
 
+def contacts(mission: Mission, run_dir: Path) -> dict[str, Any] | None:
+    """What held the unicycles' bodies back, from each robot's per-tick ``plant.contact``
+    (None for a plant without bodies).
+
+    A contact tick is a record whose step touched a wall, an obstacle or a robot; an event
+    is a robot's contact tick whose previous record had none (a robot pressed against a
+    wall for 10 s is one event of about 33 ticks). ``known`` is False when the recording
+    holds no contact field (then every count is None: unknown, not zero).
+    """
+    if mission.plant.model != "unicycle":
+        return None
+    from runtime.runs import read_messages
+
+    n = mission.n_robots
+    topics = {f"/robot/{i}/state": i for i in range(n)}
+    wall = [0] * n
+    robot = [0] * n
+    ticks = [0] * n
+    events = [0] * n
+    first: list[float | None] = [None] * n
+    pairs: set[tuple[int, int]] = set()
+    prev = [False] * n
+    seen = 0
+    for topic, _t, msg in read_messages(run_dir / "run.mcap", topics=list(topics)):
+        c = (msg.get("plant") or {}).get("contact")
+        if c is None:
+            continue
+        seen += 1
+        i = topics[topic]
+        on = bool(c.get("wall")) or bool(c.get("robots"))
+        wall[i] += bool(c.get("wall"))
+        robot[i] += bool(c.get("robots"))
+        for j in c.get("robots") or ():
+            pairs.add((min(i, int(j)), max(i, int(j))))
+        if on:
+            ticks[i] += 1
+            if not prev[i]:
+                events[i] += 1
+                if first[i] is None:
+                    first[i] = float(msg["t"])
+        prev[i] = on
+    if seen == 0:
+        return {"known": False, "events": None, "ticks": None, "wall_ticks": None,
+                "robot_ticks": None, "robots": None, "pairs": None, "first_at": None,
+                "per_robot": None}
+    firsts = [f for f in first if f is not None]
+    return {
+        "known": True,
+        "events": sum(events),
+        "ticks": sum(ticks),
+        "wall_ticks": sum(wall),
+        "robot_ticks": sum(robot),
+        "robots": [i for i in range(n) if ticks[i]],
+        "pairs": [list(p) for p in sorted(pairs)],
+        "first_at": min(firsts) if firsts else None,
+        "per_robot": [{"robot": i, "events": events[i], "ticks": ticks[i], "wall_ticks": wall[i],
+                       "robot_ticks": robot[i], "first_at": first[i]} for i in range(n)],
+    }
+
+
+def contact_line(c: dict[str, Any]) -> str:
+    """The headline line of :func:`contacts`."""
+    if not c["known"]:
+        return "contacts: unknown (the recording has no contact field)"
+    if c["events"] == 0:
+        return "contacts: none (no body was held back by a wall, an obstacle or another robot)"
+    return ("contacts: {} (robots {}; {} robot-ticks held by walls or obstacles, {} by another robot; "
+            "first at {:g} s): commands drove bodies into walls or robots").format(
+        c["events"], c["robots"], c["wall_ticks"], c["robot_ticks"], c["first_at"])
+
+
 def summarize(mission: Mission, run_dir: Path) -> dict[str, Any]:
     m = load_run(run_dir).channel("/fleet/metrics")
     t = m["t"]
@@ -99,4 +171,8 @@ def summarize(mission: Mission, run_dir: Path) -> dict[str, Any]:
             fmt(out["errors"]["centroid_error"]["final"]), fmt(out["errors"]["formation_error"]["final"]),
             fmt(out["errors"]["estimation_error"]["final"]), fmt(out["inputs"]["peak"])),
     ]
+    touched = contacts(mission, run_dir)
+    if touched is not None:
+        out["contacts"] = touched
+        out["headline"].append(contact_line(touched))
     return out

@@ -39,6 +39,19 @@ Each ``apply(u, dt)``: every 10 ms, avoidance-blended command -> low-level contr
 (100 ms of simulated time), a scan from the true pose against the world (walls and
 the other robots), line extraction, EKF covariance prediction and correction, and a
 fresh avoidance term.
+
+Contact: the body (a disc of ``body_radius``) never passes through a wall, an obstacle
+or another robot. Each 10 ms step's new true position is resolved against the arena's
+segments and the other robots as the world knows them at the start of ``apply``: a
+body that would overlap a segment is pushed back out along the segment's normal (it
+stops, or slides along the wall with the tangential part of its motion); against robot
+j it may not cross the line halfway between the two robots' positions by less than its
+radius (so two robots each held back by the other never overlap, whichever of the two
+saw the other's newer pose). When no position satisfies every constraint, the body
+stays where it was. Only the true pose is held: the wheels keep turning (they slip),
+so odometry, which reads the encoders, does not know of the contact. What the body
+touched during the last ``apply`` is :attr:`Unicycle.contact` and the ``contact``
+field of :meth:`Unicycle.telemetry`.
 """
 
 from __future__ import annotations
@@ -100,6 +113,51 @@ def saturate(v: float, omega: float, robot: KheperaIII) -> tuple[float, float]:
         k = robot.max_wheel_speed / peak
         return v * k, omega * k
     return v, omega
+
+
+_TOUCH = 1e-9  # [m]: a body closer than its radius by more than this overlaps
+
+
+def resolve(px: float, py: float, x: float, y: float, radius: float,
+            walls: list[tuple[float, float, float, float, float]],
+            planes: list[tuple[float, float, float, int]],
+            touched: set[int]) -> tuple[float, float]:
+    """The body's position after a step from (px, py) (clear of everything) to (x, y) [m].
+
+    walls: nearby segments as (ax, ay, ex, ey, 1 / |e|^2) (start point a, direction e);
+    planes: half-planes x nx + y ny >= c, as (nx, ny, c, j) for robot j nearby. A disc
+    of ``radius`` overlapping a segment is pushed out along the normal from the
+    segment's closest point; a centre outside a half-plane is projected on its line.
+    Up to three passes (corners, a robot against a wall); if a constraint is still
+    violated, the step is refused and (px, py) returned. ``touched`` receives -1 for a
+    wall or obstacle, j for robot j, whenever a constraint acted.
+    """
+    r2 = (radius - _TOUCH) ** 2
+    for _ in range(3):
+        moved = False
+        for ax, ay, ex, ey, inv in walls:
+            s = ((x - ax) * ex + (y - ay) * ey) * inv
+            s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
+            cx, cy = ax + s * ex, ay + s * ey
+            dx, dy = x - cx, y - cy
+            d2 = dx * dx + dy * dy
+            if d2 < r2:
+                touched.add(-1)
+                if d2 < 1e-24:
+                    return px, py
+                k = radius / math.sqrt(d2)
+                x, y = cx + dx * k, cy + dy * k
+                moved = True
+        for nx, ny, c, j in planes:
+            g = x * nx + y * ny - c
+            if g < -_TOUCH:
+                touched.add(j)
+                x -= g * nx
+                y -= g * ny
+                moved = True
+        if not moved:
+            return x, y
+    return px, py
 
 
 class Unicycle:
@@ -168,6 +226,16 @@ class Unicycle:
         self._lines = loc.NO_LINES
         self._n_matched = 0
         self._vw = (0.0, 0.0)
+        # The arena's segments for contact: start points, directions, 1 / |direction|^2.
+        segs = np.asarray(world.segments(), dtype=float).reshape(-1, 4)
+        self._seg_a = segs[:, 0:2].copy()
+        self._seg_e = segs[:, 2:4] - segs[:, 0:2]
+        self._seg_inv = 1.0 / np.maximum((self._seg_e ** 2).sum(axis=1), 1e-300)
+        self._contact: tuple[bool, tuple[int, ...]] = (False, ())
+        # Clearance to the nearest segment [m] when last computed, and the most the body can
+        # have moved since: the segments need no look while the difference exceeds a step's reach.
+        self._wall_slack = -math.inf
+        self._wall_moved = 0.0
         world.set_pose(self.robot_id, np.array(self._true))
 
     # ---------------------------------------------------------------- Plant protocol
@@ -201,8 +269,21 @@ class Unicycle:
         v_max = rb.max_wheel_speed
         offset = rb.offset
         noise = self.odometry.noise
-        z = self._rng.standard_normal(2 * n).tolist() if noise > 0.0 else [0.0] * (2 * n)
+        zz = self._rng.standard_normal(2 * n) if noise > 0.0 else None
+        z = zz.tolist() if zz is not None else [0.0] * (2 * n)
         slip_r, slip_l = float(self._slip[0]), float(self._slip[1])
+        # How far the body can get in this call: a step's ground distance is at most
+        # v_max h (scale) plus the random walk's term, and a push out of a wall at most
+        # doubles it.
+        step = v_max * h * max(abs(slip_r), abs(slip_l))
+        reach = 2.0 * (n * step + (noise * math.sqrt(step) * float(np.abs(zz).max(initial=0.0)) * n
+                                   if zz is not None else 0.0)) + 1e-3
+        radius = rb.body_radius
+        walls, planes, slack = self._near(reach)
+        touched: set[int] = set()
+        # Path length of the body in this call: until it reaches ``slack`` no wall or robot
+        # can be touched, and the constraints need no look.
+        moved = 0.0
         ux0, uy0 = float(u[0]), float(u[1])
         period = self.sensor.period
         x, y, th = self._true
@@ -261,8 +342,13 @@ class Unicycle:
             ds = 0.5 * (gr + gl)
             dth = (gr - gl) / b
             mid = th + 0.5 * dth
-            x += ds * cos(mid)
-            y += ds * sin(mid)
+            moved += abs(ds)
+            if moved >= slack:
+                x, y = resolve(x, y, x + ds * cos(mid), y + ds * sin(mid), radius, walls, planes,
+                               touched)
+            else:
+                x += ds * cos(mid)
+                y += ds * sin(mid)
             th += dth
             ds = 0.5 * (er + el)
             dth = (er - el) / b
@@ -286,7 +372,52 @@ class Unicycle:
         self._est = [ex, ey, eth]
         self._wheels = [vr, vl]
         self._travel += trav
+        self._contact = (-1 in touched, tuple(sorted(j for j in touched if j >= 0)))
+        self._wall_moved += 2.0 * moved  # a push out of a constraint is at most the step itself
         self.world.set_pose(self.robot_id, np.array(self._true))
+
+    def _near(self, reach: float) -> tuple[list[tuple[float, float, float, float, float]],
+                                           list[tuple[float, float, float, int]], float]:
+        """The segments and robots the body could touch within ``reach`` [m] of travel, as
+        :func:`resolve` takes them, and the slack: the path length [m] the body can travel
+        before it could touch any of them."""
+        x, y = self._true[0], self._true[1]
+        r = self.robot.body_radius
+        walls: list[tuple[float, float, float, float, float]] = []
+        slack = self._wall_slack - self._wall_moved
+        if slack <= reach and self._seg_inv.shape[0]:
+            a, e, inv = self._seg_a, self._seg_e, self._seg_inv
+            px, py = x - a[:, 0], y - a[:, 1]
+            s = np.clip((px * e[:, 0] + py * e[:, 1]) * inv, 0.0, 1.0)
+            dx, dy = px - s * e[:, 0], py - s * e[:, 1]
+            d2 = dx * dx + dy * dy
+            slack = self._wall_slack = math.sqrt(float(d2.min())) - r
+            self._wall_moved = 0.0
+            for k in np.flatnonzero(d2 < (r + reach) ** 2).tolist():
+                walls.append((float(a[k, 0]), float(a[k, 1]), float(e[k, 0]), float(e[k, 1]),
+                              float(inv[k])))
+        elif not self._seg_inv.shape[0]:
+            slack = math.inf
+        planes: list[tuple[float, float, float, int]] = []
+        poses = self.world.poses()
+        reach_d = 2.0 * (r + reach)  # robot j's plane binds only after a move of d / 2 - r towards it
+        if poses.shape[0] <= 16:
+            near = [(j, px, py) for j, (px, py, _) in enumerate(poses.tolist())
+                    if j != self.robot_id and abs(x - px) < reach_d and abs(y - py) < reach_d]
+        else:
+            d = np.hypot(x - poses[:, 0], y - poses[:, 1])
+            d[self.robot_id] = np.inf
+            near = [(j, float(poses[j, 0]), float(poses[j, 1]))
+                    for j in np.flatnonzero(d < reach_d).tolist()]  # NaN (unknown) is never near
+        for j, px, py in near:
+            dj = math.hypot(x - px, y - py)
+            if not dj < reach_d or dj < 1e-12:
+                continue  # far, or the same point: no direction to keep them apart
+            nx, ny = (x - px) / dj, (y - py) / dj
+            mx, my = 0.5 * (x + px), 0.5 * (y + py)
+            planes.append((nx, ny, mx * nx + my * ny + r, int(j)))
+            slack = min(slack, 0.5 * dj - r)
+        return walls, planes, slack
 
     # -------------------------------------------------------------------- internals
 
@@ -370,13 +501,20 @@ class Unicycle:
     def avoidance_active(self) -> bool:
         return self._rep.active
 
+    @property
+    def contact(self) -> tuple[bool, tuple[int, ...]]:
+        """What the body touched during the last ``apply``: (a wall or obstacle held it,
+        the ids of the robots that held it)."""
+        return self._contact
+
     def telemetry(self, scan_every: int = 0) -> dict[str, Any]:
         """A JSON-able snapshot for recording.
 
         est_pose, true_pose: [x, y, theta]; est_cov_diag: the covariance's diagonal;
         v [m/s], omega [rad/s]: the last low-level command; avoidance_active, with the
         escape direction (world frame), weight and clearance [m]; lines_seen and
-        lines_matched by the last scan; scan: every ``scan_every``-th range (None for no
+        lines_matched by the last scan; contact: what held the body back during the last
+        ``apply`` (the step that ended at t), {"wall": bool, "robots": [ids]}; scan: every ``scan_every``-th range (None for no
         return) and scan_pose, the true pose [x, y, theta] it was taken from, only if
         scan_every > 0.
         """
@@ -393,6 +531,7 @@ class Unicycle:
                           "clearance": rep.clearance if math.isfinite(rep.clearance) else None},
             "lines_seen": len(self._lines),
             "lines_matched": self._n_matched,
+            "contact": {"wall": self._contact[0], "robots": list(self._contact[1])},
         }
         if scan_every > 0 and self._scan is not None:
             out["scan"] = [None if not math.isfinite(r) else round(float(r), 4)

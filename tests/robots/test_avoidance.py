@@ -126,8 +126,10 @@ def test_avoidance_keeps_robots_driven_at_each_other_apart(speed):
     assert least > 2 * R + 0.02
 
 
-def test_without_avoidance_the_same_robots_collide():
-    assert head_on(None) < 2 * R
+def test_without_avoidance_the_same_robots_touch_and_do_not_overlap():
+    # The bodies meet (contact holds them at 2 R, never closer), as
+    # tests/robots/test_unicycle.py checks tick by tick with the contacts recorded.
+    assert 2 * R - 1e-9 <= head_on(None) < 2 * R + 0.005
 
 
 def test_a_robot_driven_into_a_wall_stops_short_of_it():
