@@ -319,3 +319,117 @@ def test_the_paper_experiments_start_inside_their_arenas(config, arena):
     raw = yaml.safe_load((CONFIGS / config).read_text())
     spec = ps.parse_plant({"model": "unicycle", "arena": arena}, "plant", raw["robots"]["count"])
     ps.check_initial(spec, np.array(raw["robots"]["initial"]))
+
+
+# ------------------------------------------------------------------- contact
+
+ROOM = ARENAS["room1"]
+
+
+def walled(pose, world=None, robot_id=0, **kw) -> Unicycle:
+    """A robot in room1 (or ``world``), dead-reckoning with exact odometry, no avoidance."""
+    kw.setdefault("odometry", EXACT)
+    kw.setdefault("initial_sigma", (0.0, 0.0, 0.0))
+    kw.setdefault("avoidance", None)
+    return Unicycle(np.asarray(pose, dtype=float), robot_id=robot_id,
+                    world=world if world is not None else World(ROOM, 1),
+                    localize=False, rng=np.random.default_rng(robot_id), **kw)
+
+
+def clearance(p) -> float:
+    """Distance [m] from the body's edge to the nearest wall or obstacle (negative: overlap)."""
+    return float(ROOM.clearance(np.asarray(p)[None])[0]) - K3.body_radius
+
+
+@pytest.mark.parametrize(("pose", "u"), [
+    ([3.8, 2.0, 0.0], [0.3, 0.0]),            # head-on into the east wall (x = 4.2)
+    ([3.8, 2.0, math.pi], [0.3, 0.0]),         # backing into it (the laser cannot see behind)
+    ([3.8, 2.0, 0.3], [0.3, 0.1]),             # at an angle: slides north along it
+    ([3.6, 4.2, 0.8], [0.3, 0.3]),             # into the north-east corner past the pillar
+    ([3.2, 1.0, -0.5], [0.3, -0.2]),           # into the cabinet's corner (3.7, 0.6)
+])
+@pytest.mark.parametrize("avoid", [False, True])
+def test_a_unicycle_driven_at_a_wall_stops_at_it_and_the_contacts_are_recorded(pose, u, avoid):
+    plant = walled(pose, avoidance=ps.AvoidanceParams() if avoid else None)
+    contacts = 0
+    for _ in range(100):                       # 30 s at up to 0.32 m/s: far enough to pass through
+        before = plant.truth()["position"]
+        plant.apply(np.array(u, dtype=float), 0.3)
+        p = plant.truth()["position"]
+        assert clearance(p) >= -1e-9, f"the body is {-clearance(p):.4f} m into a wall at {p}"
+        # Never out of the room either (a body that tunnelled would come out beyond the wall).
+        assert ROOM.clearance(p[None])[0] > 0
+        assert np.linalg.norm(p - before) <= 0.3 * 0.32
+        tel = plant.telemetry()
+        assert tel["contact"] == {"wall": plant.contact[0], "robots": []}
+        contacts += tel["contact"]["wall"]
+        if tel["contact"]["wall"]:
+            assert clearance(p) < 0.1         # touched within the last step's reach
+    if not avoid:                              # avoidance may hold it short of the wall
+        assert contacts > 30                   # it keeps pressing: contact in most ticks
+        assert clearance(plant.truth()["position"]) < 0.005
+
+
+def test_a_body_held_by_a_wall_slides_along_it():
+    plant = walled([4.0, 1.5, 0.0])
+    drive(plant, [0.2, 0.1], 3.0)              # reaches the wall, then keeps going north
+    y0 = plant.truth()["position"][1]
+    drive(plant, [0.2, 0.1], 3.0)
+    p = plant.truth()["position"]
+    assert p[0] == pytest.approx(4.2 - K3.body_radius, abs=1e-6)
+    assert p[1] - y0 > 0.15                    # the tangential part of the motion is kept
+    assert plant.contact[0]
+
+
+@relaxed
+@given(x=st.floats(1.0, 3.2), y=st.floats(1.0, 3.6), th=st.floats(-math.pi, math.pi),
+       ang=st.floats(-math.pi, math.pi), speed=st.floats(0.05, 1.0))
+def test_no_command_takes_the_body_through_a_wall(x, y, th, ang, speed):
+    plant = walled([x, y, th])
+    u = [speed * math.cos(ang), speed * math.sin(ang)]
+    for _ in range(60):
+        plant.apply(np.array(u), 0.3)
+        assert clearance(plant.truth()["position"]) >= -1e-9
+
+
+def pair(world, a, b, **kw):
+    return (walled(a, world=world, robot_id=0, **kw), walled(b, world=world, robot_id=1, **kw))
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.03, 0.1])
+@pytest.mark.parametrize("shared", [True, False])
+def test_two_robots_driven_into_each_other_do_not_overlap(offset, shared):
+    # shared: one world, the second robot sees the first's new pose (fleet sim's order);
+    # else each robot has its own world, fed the other's pose at the start of every tick
+    # (both see the other's old pose, as agents fed from the truth board).
+    R = K3.body_radius
+    worlds = [World(ROOM, 2)] * 2 if shared else [World(ROOM, 2), World(ROOM, 2)]
+    a = walled([1.2, 2.0, 0.0], world=worlds[0], robot_id=0)
+    b = walled([3.0, 2.0 + offset, math.pi], world=worlds[1], robot_id=1)
+    touched = []
+    least = math.inf
+    for _ in range(60):
+        if not shared:
+            worlds[0].update_from(1, b.true_pose)
+            worlds[1].update_from(0, a.true_pose)
+        a.apply(np.array([0.25, 0.0]), 0.3)
+        b.apply(np.array([-0.25, 0.0]), 0.3)
+        d = float(np.linalg.norm(a.truth()["position"] - b.truth()["position"]))
+        assert d >= 2 * R - 1e-9, f"the bodies overlap by {2 * R - d:.4f} m"
+        least = min(least, d)
+        touched.append((a.contact[1], b.contact[1]))
+    if offset == 0.0:
+        assert least < 2 * R + 0.005            # face to face, held at contact
+    assert any(ca == (1,) for ca, _ in touched)
+    assert any(cb == (0,) for _, cb in touched)
+
+
+def test_a_robot_is_held_by_a_standing_robot():
+    world = World(ROOM, 2)
+    a, b = pair(world, [1.5, 2.0, 0.0], [2.5, 2.0, 0.0])
+    for _ in range(30):
+        a.apply(np.array([0.3, 0.0]), 0.3)
+        b.apply(np.array([0.0, 0.0]), 0.3)
+        assert np.linalg.norm(a.truth()["position"] - b.truth()["position"]) >= 2 * K3.body_radius - 1e-9
+    assert a.contact == (False, (1,))
+    assert b.contact == (False, ())             # it did not move: nothing held it back
