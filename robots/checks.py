@@ -1,11 +1,19 @@
-"""``fleet check`` for formation missions: graphs, discrete-time stability, gain conditions, bounds.
+"""``fleet check`` for formation missions: feasibility, graphs, discrete-time stability, gain conditions, bounds.
 
-Reports, per topology of the schedule, strong connectivity and balance
-(Appendix B; switching needs both, section 6), the spectral radius of the
-forward-Euler observer at the mission's sample time, the closed-loop radius of
-the whole unsaturated scheme when N is small enough to build it, and the
-paper's sufficient observer-gain conditions (eq. 32, eq. 44), which are
-conservative: not meeting them is a warning, not an error.
+Reports the centroid path's length and when the centroid arrives; per distinct
+topology of the schedule (identical intervals of a cycle grouped on one line),
+strong connectivity and balance (Appendix B; switching needs both, section 6), the
+spectral radius of the forward-Euler observer at the mission's sample time, the
+closed-loop radius of the whole unsaturated scheme when N is small enough to build
+it, and the paper's sufficient observer-gain conditions (eq. 32, eq. 44).
+
+Warnings come ranked: first what the robots cannot do (feasibility: a formation
+tighter than the bodies and the avoidance distance, a reference that leaves the
+arena, desired speeds beyond the wheels, a run beyond the size bounds), then where
+the paper's assumptions fail (graphs not strongly connected or not balanced while
+switching, an unstable discretisation). The sufficient gain conditions are very
+conservative: not meeting them is information, printed last among the report's
+lines, not a warning (``--strict`` does not fail on it).
 """
 
 from __future__ import annotations
@@ -15,7 +23,9 @@ import dataclasses
 import numpy as np
 
 from robots import analysis, formation
+from robots.arenas import ARENAS
 from robots.mission import MAX_RECORD_BYTES, MAX_TICKS, Mission, _bytes, _grid
+from robots.plants.unicycle import KheperaIII
 from runtime.app import CheckReport
 from runtime.topology import Graph
 
@@ -27,33 +37,49 @@ def check(mission: Mission) -> CheckReport:
         f"mission {m.name}: {m.n_robots} robots in {m.dims}D, T = {m.sample_time:g} s, "
         f"duration {m.duration:g} s ({m.n_ticks} ticks), law {m.law.kind}, "
         f"gains k_o={m.gains.observer:g} k_1c={m.gains.centroid:g} k_2c={m.gains.formation:g}")
+    rep.lines.append(_path_line(m))
     intervals = m.topology.intervals(m.duration)
     reports = _analyse_distinct(intervals, m)
-    rep.lines.extend(analysis.format_report(reports))
-    for k, ((t0, t1, g), r) in enumerate(zip(intervals, reports, strict=True)):
+    groups = _groups(intervals)
+    rep.lines.extend(_group_lines(reports, groups))
+    # Ranked: what the robots cannot do, then the paper's assumptions; the conservative
+    # sufficient conditions are information only.
+    feasibility = feasibility_warnings(m)
+    assumptions: list[str] = []
+    unmet: dict[str, list[tuple[float, str, float]]] = {}
+    for ks in groups:
+        r = reports[ks[0]]
+        g = intervals[ks[0]][2]
         named = "" if g.name.startswith("topology[") else f" ({g.name})"
-        label = f"topology[{k}]{named} [{t0:g}, {t1:g}) s"
+        label = f"{_indices(ks)}{named} {_spans([(intervals[k][0], intervals[k][1]) for k in ks])} s"
         if not r.strongly_connected:
-            rep.warnings.append(f"{label} is not strongly connected: the observer cannot converge "
-                                "(Theorem 1 needs a strongly connected graph)")
+            assumptions.append(f"{label} is not strongly connected: the observer cannot converge "
+                               "(Theorem 1 needs a strongly connected graph)")
         if m.topology.switching and not r.balanced:
-            rep.warnings.append(f"{label} is not balanced: the switching result of section 6 does not apply")
+            assumptions.append(f"{label} is not balanced: the switching result of section 6 does not apply")
         if r.observer_radius >= 1.0:
-            rep.warnings.append(f"{label}: the discretised observer is unstable at T = {m.sample_time:g} s "
-                                f"(spectral radius {r.observer_radius:.3f} >= 1); lower k_o or T")
+            assumptions.append(f"{label}: the discretised observer is unstable at T = {m.sample_time:g} s "
+                               f"(spectral radius {r.observer_radius:.3f} >= 1); lower k_o or T")
         if r.closed_loop_radius is not None and r.closed_loop_radius >= 1.0:
-            rep.warnings.append(f"{label}: the discrete closed loop is unstable "
-                                f"(spectral radius {r.closed_loop_radius:.3f} >= 1)")
+            assumptions.append(f"{label}: the discrete closed loop is unstable "
+                               f"(spectral radius {r.closed_loop_radius:.3f} >= 1)")
         cond = r.condition
         if cond is not None and not cond.satisfied:
-            rep.warnings.append(f"{label}: eq. {cond.equation} asks k_o > {cond.required_ko:.4g} "
-                                f"(given {cond.given_ko:g}); a conservative sufficient condition")
+            unmet.setdefault(cond.equation, []).append((cond.required_ko, _indices(ks), cond.given_ko))
+    # One line per equation, with the worst requirement: information, not a warning.
+    info = [f"information: eq. {eq}, a very conservative sufficient condition, asks k_o > {ko:.4g} "
+            f"({where}{'' if len(items) == 1 else ', the worst of ' + str(len(items))}; given {given:g}): "
+            "not met, not a warning; the spectral radii above decide the discrete stability"
+            for eq, items in unmet.items() for ko, where, given in [max(items, key=lambda it: it[0])]]
     violations = assumption_violations(m)
     if violations:
         rep.lines.append("intervals where the paper's assumptions do not hold:")
+        by_reason: dict[str, list[tuple[float, float]]] = {}
         for t0, t1, why in violations:
-            rep.lines.append(f"  [{t0:g}, {t1:g}) s: {why}")
-            rep.warnings.append(f"[{t0:g}, {t1:g}) s: {why}")
+            by_reason.setdefault(why, []).append((t0, t1))
+        for why, spans in by_reason.items():
+            rep.lines.append(f"  {_spans(spans)} s: {why}")
+            assumptions.append(f"{_spans(spans)} s: {why}")
     else:
         rep.lines.append("every interval of the mission meets the paper's assumptions "
                          "(strongly connected; balanced where the graph switches)")
@@ -64,10 +90,140 @@ def check(mission: Mission) -> CheckReport:
     rep.lines.append(f"run size: {m.n_ticks} ticks x {m.n_robots} robots, recording about "
                      f"{_bytes(m.record_bytes)} (record.estimates: {m.record.estimates})")
     if m.n_ticks > MAX_TICKS or m.record_bytes > MAX_RECORD_BYTES:
-        rep.warnings.append(f"allow_large: the run is beyond the bounds of a mission ({MAX_TICKS} ticks, "
-                            f"a recording of {_bytes(MAX_RECORD_BYTES)}); the summary at the end of a run reads "
-                            "the whole recording into memory")
+        feasibility.append(f"allow_large: the run is beyond the bounds of a mission ({MAX_TICKS} ticks, "
+                           f"a recording of {_bytes(MAX_RECORD_BYTES)}); the summary at the end of a run "
+                           "reads the whole recording into memory")
+    rep.lines.extend(info)
+    rep.warnings.extend(f"feasibility: {w}" for w in feasibility)
+    rep.warnings.extend(f"paper's assumptions: {w}" for w in assumptions)
     return rep
+
+
+def _path_line(m: Mission) -> str:
+    """The centroid path's length and when the centroid arrives at its end."""
+    c = m.reference.centroid
+    length, arrive = float(c.path.length), float(c.end_time)
+    text = f"centroid path: {length:.4g} m, the centroid arrives at t = {arrive:.4g} s"
+    if arrive > m.duration + 1e-9:
+        s_end = float(c.profile.at(m.duration)[0])
+        return text + (f", after the mission ends ({m.duration:g} s): it covers {s_end:.4g} m "
+                       f"of {length:.4g} m")
+    return text + f" ({m.duration - arrive:.4g} s before the mission ends)"
+
+
+def _groups(intervals: list[tuple[float, float, Graph]]) -> list[list[int]]:
+    """Indices of the intervals, grouped by identical graph, in order of first appearance."""
+    out: dict[tuple[frozenset[tuple[int, int]], float | None, str], list[int]] = {}
+    for k, (t0, t1, g) in enumerate(intervals):
+        if t1 <= t0 and len(intervals) > 1:
+            continue  # an empty interval at the very end (a cycle switching at the end)
+        out.setdefault((g.edges, g.proximity, g.name if not g.name.startswith("topology[") else ""),
+                       []).append(k)
+    return list(out.values())
+
+
+def _indices(ks: list[int], most: int = 6) -> str:
+    if len(ks) <= most:
+        return "topology[" + ", ".join(str(k) for k in ks) + "]"
+    return "topology[" + ", ".join(str(k) for k in ks[:3]) + f", ..., {ks[-1]}]"
+
+
+def _spans(spans: list[tuple[float, float]], most: int = 6) -> str:
+    """'[0, 20), [40, 60)', or the first three, '...', the last and the count when many."""
+    text = [f"[{a:g}, {b:g})" for a, b in spans]
+    if len(text) > most:
+        text = text[:3] + ["..."] + text[-1:]
+        return ", ".join(text) + f" ({len(spans)} intervals)"
+    return ", ".join(text)
+
+
+def _group_lines(reports: list[analysis.GraphReport], groups: list[list[int]]) -> list[str]:
+    """analysis.format_report's lines, one per group of identical intervals."""
+    lines = []
+    for ks in groups:
+        r = reports[ks[0]]
+        line = analysis.format_report([dataclasses.replace(r, switching=False)])[0]
+        head = f"[{r.start:g}, {r.end:g}) s: "
+        at = line.index(head)
+        label = line[:at].rstrip()
+        name = label[len(f"topology[{r.index}]"):]
+        spans = _spans([(reports[k].start, reports[k].end) for k in ks])
+        lines.append(f"{_indices(ks)}{name} {spans} s: {line[at + len(head):]}")
+    if reports and reports[0].switching:
+        lines.append(analysis.format_report(reports)[-1])
+    return lines
+
+
+def _sample_times(m: Mission) -> np.ndarray:
+    """Times at which the reference is checked: every min(T, 0.1) s, at most about 2000."""
+    step = max(min(m.sample_time, 0.1), m.duration / 2000.0)
+    return np.append(np.arange(0.0, m.duration, step), m.duration)
+
+
+def feasibility_warnings(m: Mission) -> list[str]:
+    """What a unicycle fleet cannot do as asked: a formation tighter than the bodies plus the
+    avoidance distance, desired positions outside the arena (or nearer a wall or obstacle than
+    a body radius), desired speeds beyond the wheels. Empty for point robots."""
+    if m.plant.model != "unicycle":
+        return []
+    robot = KheperaIII()
+    r = robot.body_radius
+    out: list[str] = []
+    av = m.plant.avoidance
+    need = 2.0 * r + (av.distance if av is not None else 0.0)
+    for k, e in enumerate(m.reference.formation.entries):
+        p = np.asarray(e.offsets, dtype=float)[:, :2]
+        if len(p) < 2:
+            continue
+        d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+        d[np.diag_indices(len(p))] = np.inf
+        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        dmin = float(d[i, j])
+        if dmin < need:
+            why = (f"the bodies ({2 * r:g} m across) overlap there" if dmin < 2 * r else
+                   f"the bodies ({2 * r:g} m across) plus the avoidance distance ({av.distance:g} m) "
+                   f"need {need:.3g} m: avoidance holds them apart and the formation error does not settle"
+                   if av is not None else "")
+            out.append(f"formation[{k}] ({e.kind}, from {e.at:g} s) puts robots {min(i, j)} and {max(i, j)} "
+                       f"{dmin:.3g} m apart, centre to centre; {why}")
+    ts = _sample_times(m)
+    arena = ARENAS[m.plant.arena]
+    pos = np.empty((len(ts), m.n_robots, 2))
+    speed = np.empty((len(ts), m.n_robots))
+    for k, t in enumerate(ts):
+        x = m.reference.desired_positions(float(t))
+        v = m.reference.desired_velocities(float(t))
+        pos[k] = x[:, :2]
+        speed[k] = np.hypot(v[:, 0], v[:, 1])
+    clear = np.concatenate([arena.clearance(chunk) for chunk in
+                            np.array_split(pos.reshape(-1, 2), max(1, pos.size // 20000))]).reshape(len(ts), -1)
+    bad = clear < r
+    step = f"sampled every {ts[1] - ts[0]:.3g} s" if len(ts) > 1 else "sampled at t = 0"
+    if bad.any():
+        robots = [int(i) for i in np.flatnonzero(bad.any(axis=0))]
+        first = float(ts[np.flatnonzero(bad.any(axis=1))[0]])
+        k, i = np.unravel_index(int(np.argmin(clear)), clear.shape)
+        worst = float(clear[k, i])
+        where = (f"{-worst:.3g} m outside the walls or inside an obstacle" if worst < 0 else
+                 f"{worst:.3g} m from a wall or obstacle (the body's radius is {r:g} m)")
+        out.append(f"the reference leaves arena {arena.name}: robot{'s' if len(robots) > 1 else ''} "
+                   f"{_ids(robots)} asked to be outside it, in an obstacle or nearer a wall than a body radius "
+                   f"from {first:g} s, in {100 * float(bad.any(axis=1).mean()):.0f} % of the mission ({step}); "
+                   f"the worst, robot {int(i)} at {float(ts[k]):g} s, at ({pos[k, i, 0]:.3g}, {pos[k, i, 1]:.3g}), "
+                   f"{where}")
+    fast = speed > robot.max_wheel_speed * (1 + 1e-9)
+    if fast.any():
+        k, i = np.unravel_index(int(np.argmax(speed)), speed.shape)
+        out.append(f"the reference asks robot {int(i)} for {float(speed[k, i]):.3g} m/s at {float(ts[k]):g} s "
+                   f"(robots {_ids([int(j) for j in np.flatnonzero(fast.any(axis=0))])} above the limit in "
+                   f"{100 * float(fast.any(axis=1).mean()):.0f} % of the mission, {step}); the wheels allow "
+                   f"{robot.max_wheel_speed:g} m/s, so the robots fall behind it")
+    return out
+
+
+def _ids(ids: list[int]) -> str:
+    return ", ".join(str(i) for i in ids) if len(ids) <= 8 else \
+        ", ".join(str(i) for i in ids[:6]) + f", ... ({len(ids)} robots)"
 
 
 def _analyse_distinct(intervals: list[tuple[float, float, Graph]], m: Mission) -> list[analysis.GraphReport]:
