@@ -9,7 +9,7 @@ it, and the paper's sufficient observer-gain conditions (eq. 32, eq. 44).
 
 Warnings come ranked: first what the robots cannot do (feasibility: a formation
 tighter than the bodies and the avoidance distance, a reference that leaves the
-arena, desired speeds beyond the wheels, a run beyond the size bounds), then where
+arena, desired speeds beyond the wheels; then a run beyond the size bounds), then where
 the paper's assumptions fail (graphs not strongly connected or not balanced while
 switching, an unstable discretisation). The sufficient gain conditions are very
 conservative: not meeting them is information, printed last among the report's
@@ -51,7 +51,7 @@ def check(mission: Mission) -> CheckReport:
         r = reports[ks[0]]
         g = intervals[ks[0]][2]
         named = "" if g.name.startswith("topology[") else f" ({g.name})"
-        label = f"{_indices(ks)}{named} {_spans([(intervals[k][0], intervals[k][1]) for k in ks])} s"
+        label = f"{_indices(ks)}{named} {_spans([(intervals[k][0], intervals[k][1]) for k in ks])}"
         if not r.strongly_connected:
             assumptions.append(f"{label} is not strongly connected: the observer cannot converge "
                                "(Theorem 1 needs a strongly connected graph)")
@@ -78,8 +78,9 @@ def check(mission: Mission) -> CheckReport:
         for t0, t1, why in violations:
             by_reason.setdefault(why, []).append((t0, t1))
         for why, spans in by_reason.items():
-            rep.lines.append(f"  {_spans(spans)} s: {why}")
-            assumptions.append(f"{_spans(spans)} s: {why}")
+            rep.lines.append(f"  {_spans(spans)}: {why}")
+            if why not in _SAID_PER_GRAPH:  # else the graph's own warning above says it
+                assumptions.append(f"{_spans(spans)}: {why}")
     else:
         rep.lines.append("every interval of the mission meets the paper's assumptions "
                          "(strongly connected; balanced where the graph switches)")
@@ -87,16 +88,24 @@ def check(mission: Mission) -> CheckReport:
         rep.lines.append("network faults are injected (loss, delay, partitions): see summary.json 'network' "
                          "for what was measured")
     rep.lines.extend(_input_lines(m))
+    size: list[str] = []
     rep.lines.append(f"run size: {m.n_ticks} ticks x {m.n_robots} robots, recording about "
                      f"{_bytes(m.record_bytes)} (record.estimates: {m.record.estimates})")
     if m.n_ticks > MAX_TICKS or m.record_bytes > MAX_RECORD_BYTES:
-        feasibility.append(f"allow_large: the run is beyond the bounds of a mission ({MAX_TICKS} ticks, "
+        size.append(f"allow_large: the run is beyond the bounds of a mission ({MAX_TICKS} ticks, "
                            f"a recording of {_bytes(MAX_RECORD_BYTES)}); the summary at the end of a run "
                            "reads the whole recording into memory")
     rep.lines.extend(info)
     rep.warnings.extend(f"feasibility: {w}" for w in feasibility)
+    rep.warnings.extend(size)
     rep.warnings.extend(f"paper's assumptions: {w}" for w in assumptions)
     return rep
+
+
+_SAID_PER_GRAPH = ("the graph available is not strongly connected",
+                   "the graph available is not balanced while the topology switches")
+"""Reasons of :func:`assumption_violations` that come from the schedule's graphs alone (no
+fault, partition or stopped robot): the per-graph warnings already give them."""
 
 
 def _path_line(m: Mission) -> str:
@@ -129,12 +138,12 @@ def _indices(ks: list[int], most: int = 6) -> str:
 
 
 def _spans(spans: list[tuple[float, float]], most: int = 6) -> str:
-    """'[0, 20), [40, 60)', or the first three, '...', the last and the count when many."""
+    """'[0, 20), [40, 60) s', or the first three, '...', the last and the count when many."""
     text = [f"[{a:g}, {b:g})" for a, b in spans]
     if len(text) > most:
         text = text[:3] + ["..."] + text[-1:]
-        return ", ".join(text) + f" ({len(spans)} intervals)"
-    return ", ".join(text)
+        return ", ".join(text) + f" s ({len(spans)} intervals)"
+    return ", ".join(text) + " s"
 
 
 def _group_lines(reports: list[analysis.GraphReport], groups: list[list[int]]) -> list[str]:
@@ -148,7 +157,7 @@ def _group_lines(reports: list[analysis.GraphReport], groups: list[list[int]]) -
         label = line[:at].rstrip()
         name = label[len(f"topology[{r.index}]"):]
         spans = _spans([(reports[k].start, reports[k].end) for k in ks])
-        lines.append(f"{_indices(ks)}{name} {spans} s: {line[at + len(head):]}")
+        lines.append(f"{_indices(ks)}{name} {spans}: {line[at + len(head):]}")
     if reports and reports[0].switching:
         lines.append(analysis.format_report(reports)[-1])
     return lines

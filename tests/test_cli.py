@@ -69,8 +69,11 @@ def test_check_paper_mission(capsys: pytest.CaptureFixture[str]) -> None:
     assert "strongly connected" in out
     assert "balanced" in out
     assert "eq. 32" in out
-    # The paper's gains do not meet the conservative condition: a warning, so --strict fails.
-    assert main(["check", "--strict", str(CONFIGS / "experiment1.yaml")]) == 1
+    # The paper's gains do not meet the conservative condition: information, not a warning,
+    # so --strict passes.
+    assert "information: eq. 32" in out
+    assert "warning:" not in out
+    assert main(["check", "--strict", str(CONFIGS / "experiment1.yaml")]) == 0
 
 
 def test_check_reports_graph_not_strongly_connected(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -422,8 +422,11 @@ def test_check_analyses_each_distinct_graph_once(tmp_path: Path, capsys: pytest.
     assert main(["check", str(mission)]) == 0
     out = capsys.readouterr().out
     assert calls == [2]  # not 1501
-    assert "topology[1500] (ring) [15, 15) s" in out
-    assert "topology[1499] (reverse_ring) [14.99, 15) s" in out
+    # Identical intervals on one line each (the empty one at 15 s left out).
+    assert "topology[0, 2, 4, ..., 1498] ring [0, 0.01), [0.02, 0.03), [0.04, 0.05), ..., " \
+        "[14.98, 14.99) s (750 intervals): strongly connected" in out
+    assert "topology[1, 3, 5, ..., 1499] reverse_ring [0.01, 0.02), [0.03, 0.04), [0.05, 0.06), ..., " \
+        "[14.99, 15) s (750 intervals): strongly connected" in out
 
 
 def test_oversized_file_is_refused_before_parsing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
