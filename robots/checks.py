@@ -227,6 +227,9 @@ def feasibility_warnings(m: Mission) -> list[str]:
                    f"(robots {_ids([int(j) for j in np.flatnonzero(fast.any(axis=0))])} above the limit in "
                    f"{100 * float(fast.any(axis=1).mean()):.0f} % of the mission, {step}); the wheels allow "
                    f"{robot.max_wheel_speed:g} m/s, so the robots fall behind it")
+    if m.law.kind == "scaled" and m.max_speed is not None and m.max_speed > robot.max_wheel_speed * (1 + 1e-9):
+        out.append(f"control.max_speed {m.max_speed:g} m/s is above the wheels' {robot.max_wheel_speed:g} m/s: "
+                   "the wheels, not the scaled law (eq. 46), bound the robots' speed")
     return out
 
 

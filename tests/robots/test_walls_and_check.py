@@ -122,6 +122,11 @@ def test_check_warns_when_the_reference_is_faster_than_the_wheels():
     raw["centroid"]["speed"] = {"cruise": 0.4, "accel": 0.2}
     ws = feasibility(raw)
     assert any("the wheels allow 0.315 m/s" in w for w in ws)
+    raw = yaml.safe_load((CONFIGS / "experiment1_unicycle_saturated.yaml").read_text())
+    assert feasibility(raw) == []
+    raw["control"]["max_speed"] = 0.5
+    assert feasibility(raw) == ["feasibility: control.max_speed 0.5 m/s is above the wheels' 0.315 m/s: "
+                                "the wheels, not the scaled law (eq. 46), bound the robots' speed"]
 
 
 @pytest.mark.parametrize("config", UNICYCLE_CONFIGS, ids=lambda p: p.name)
