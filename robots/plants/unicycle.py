@@ -276,7 +276,7 @@ class Unicycle:
         # v_max h (scale) plus the random walk's term, and a push out of a wall at most
         # doubles it.
         step = v_max * h * max(abs(slip_r), abs(slip_l))
-        reach = 2.0 * (n * step + (noise * math.sqrt(step) * float(np.abs(zz).max(initial=0.0)) * n
+        reach = 2.0 * (n * step + (noise * math.sqrt(v_max * h) * float(np.abs(zz).max(initial=0.0)) * n
                                    if zz is not None else 0.0)) + 1e-3
         radius = rb.body_radius
         walls, planes, slack = self._near(reach)
