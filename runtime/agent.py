@@ -453,6 +453,15 @@ class Agent:
             return EXIT_LAUNCHER_GONE
         return EXIT_OK
 
+    def on_signal(self) -> None:
+        """SIGINT or SIGTERM: stop. For a supervised robot whose launcher died, the kernel's
+        parent-death signal may come before the pipe's EOF: say why all the same."""
+        import os
+
+        if self.cfg.supervised and str(os.getppid()) != os.environ.get(LAUNCHER_PID_ENV, str(os.getppid())):
+            self.launcher_gone("its parent died")
+        self.stop.set()
+
     def launcher_gone(self, why: str) -> None:
         """The launcher is gone: stop now (the robot's plant is closed, its recording too)."""
         if self.stop_reason is None:
@@ -670,7 +679,7 @@ async def _main(cfg: AgentConfig) -> int:
     loop = asyncio.get_running_loop()
     async with Agent(cfg) as agent:
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, agent.stop.set)
+            loop.add_signal_handler(sig, agent.on_signal)
         if cfg.supervised:
             _watch_parent_pipe(loop, agent)
         code = await agent.run()
