@@ -454,12 +454,36 @@ class Agent:
         return EXIT_OK
 
     def on_signal(self) -> None:
-        """SIGINT or SIGTERM: stop. For a supervised robot whose launcher died, the kernel's
-        parent-death signal may come before the pipe's EOF: say why all the same."""
+        """SIGINT or SIGTERM: stop. A supervised robot first looks, for a moment, whether its
+        launcher died: the kernel's parent-death signal comes while the dying launcher's other
+        threads still hold the pipe open (and still are its parent), so the reason is told by the
+        pipe's EOF or the new parent a few milliseconds later."""
+        if not self.cfg.supervised or self.stop.is_set():
+            self._stop_on_signal()
+            return
+        asyncio.get_running_loop().create_task(self._classify_signal())
+
+    async def _classify_signal(self, within: float = 1.0) -> None:
         import os
 
-        if self.cfg.supervised and str(os.getppid()) != os.environ.get(LAUNCHER_PID_ENV, str(os.getppid())):
-            self.launcher_gone("its parent died")
+        deadline = time.monotonic() + within
+        while time.monotonic() < deadline and self.stop_reason is None:
+            if str(os.getppid()) != os.environ.get(LAUNCHER_PID_ENV, str(os.getppid())):
+                self.launcher_gone("its parent died")
+                break
+            try:
+                if os.read(0, 4096) == b"":
+                    self.launcher_gone("its pipe closed")
+                    break
+            except (BlockingIOError, OSError):
+                pass
+            await asyncio.sleep(0.02)
+        self._stop_on_signal()
+
+    def _stop_on_signal(self) -> None:
+        if self.stop_reason is None:
+            log.info("robot %d: stopping on a signal", self.robot_id)
+            self.stop_reason = "signal"
         self.stop.set()
 
     def launcher_gone(self, why: str) -> None:

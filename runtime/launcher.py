@@ -139,6 +139,11 @@ def agent_command(mission_file: Path, robot: int, endpoint: str, out: Path, leas
 ALIVE_TIMEOUT_S, ALIVE_TIMEOUT_PER_ROBOT_S = 30.0, 0.5
 """How long the launcher waits for every robot to be alive, by default: this plus that per local robot."""
 
+HUB_IDLE_CPU_S = 0.01
+"""A silent hub that is not stopped and used more CPU than this [s] (one clock tick) while silent is
+working, only too slowly for the launcher (an overloaded machine): it is not replaced. A stopped
+hub (SIGSTOP, Ctrl-Z), or one that sits idle and answers nobody, is."""
+
 HUB_SILENT_S = 3.0
 """How long the launcher's session may go without its hub before the hub is checked (and replaced
 if a fresh client cannot reach it either)."""
@@ -182,6 +187,7 @@ class Launcher:
         self.expect_gone: set[int] = set()
         self.standby: dict[tuple[int, int], Child] = {}  # (robot, restart) -> a process ready to take over
         self._next_hub_check = 0.0
+        self._hub_cpu: tuple[float, tuple[str, float] | None] | None = None
 
     def say(self, text: str) -> None:
         self.events.append(text)
@@ -545,9 +551,20 @@ class Launcher:
                             f"on {hp.endpoint}")
             self._write_pids()
             return
+        if self._hub_cpu is None or self._hub_cpu[0] != silent_since:
+            self._hub_cpu = (silent_since, _cpu_state(hp.pid))  # the hub's CPU time when we lost it
         if mono - silent_since < HUB_SILENT_S or mono < max(settle_until, self._next_hub_check):
             return
         self._next_hub_check = mono + HUB_SILENT_S
+        before, now = self._hub_cpu[1], _cpu_state(hp.pid)
+        if before is not None and now is not None and now[0] != "T" and now[1] - before[1] > HUB_IDLE_CPU_S:
+            # Not stopped, and working: an overloaded hub (many robots on few cores), not a broken one.
+            # Replacing it would cut every robot off; report it and wait.
+            if not any(e["kind"] == "hub_busy" for e in self.hub_events):
+                self._hub_event(t_now, "hub_busy", f"the hub is too busy to answer the launcher (it used "
+                                f"{now[1] - before[1]:.1f} s of CPU meanwhile); not replaced")
+            self._hub_cpu = (silent_since, now)
+            return
         if self._hub_reachable():
             return  # the hub answers others; our own session is only late to reconnect
         took = hp.restart()
@@ -688,33 +705,47 @@ class Launcher:
             data_lost = True
             problems.append(f"the run could not be merged: {summary['merge_error']}")
         robots = summary.get("robots", {})
+        nothing, unknown, short, slow = [], [], [], []
         for i in range(m.n_robots) if started else ():
             r = robots.get(str(i), {})
             if not r.get("recorded"):
-                if i in self.local:
-                    problems.append(f"robot {i} recorded nothing")
-                else:
-                    problems.append(f"robot {i} (remote): no recording here, outcome unknown "
-                                    "(copy its recording into robots/ and run fleet merge)")
+                (nothing if i in self.local else unknown).append(i)
                 continue
             if r.get("missed_ticks", 0) > 0:
-                problems.append(f"robot {i} ran {r['ticks']} of {r['due']} due ticks")
+                short.append((r["ticks"] / max(1, r["due"]), i, r["ticks"], r["due"]))
             if r.get("restart_catch_up_ticks"):
-                notes.append(f"robot {i} took {r['restart_catch_up_ticks']} ticks to come back after its restart")
-        for i, t in sorted(self.lost_robots.items()):
-            problems.append(f"robot {i} was lost at t = {t:.1f} s and not back")
+                slow.append((r["restart_catch_up_ticks"], i))
+        if nothing:
+            problems.append(f"{_robots(nothing)} recorded nothing")
+        if unknown:
+            problems.append(f"{_robots(unknown)} (remote): no recording here, outcome unknown "
+                            "(copy the recordings into robots/ and run fleet merge)")
+        if short:
+            _, i, ticks, due = min(short)
+            problems.append(f"robot {i} ran {ticks} of {due} due ticks" if len(short) == 1 else
+                            f"{_robots([x[1] for x in short])} ran fewer ticks than due "
+                            f"(worst: robot {i}, {ticks} of {due})")
+        for n_ticks, i in slow[:3]:
+            notes.append(f"robot {i} took {n_ticks} ticks to come back after its restart")
+        if self.lost_robots:
+            ids, ts = sorted(self.lost_robots), sorted(self.lost_robots.values())
+            when = f"at t = {ts[0]:.1f} s" if ts[0] == ts[-1] else f"between t = {ts[0]:.1f} and {ts[-1]:.1f} s"
+            problems.append(f"{_robots(ids)} {'was' if len(ids) == 1 else 'were'} lost {when} and not back")
+        exits: dict[str, list[int]] = {}
         for c in [*self.retired, *self.children.values()]:
             rc = c.proc.returncode
             if rc is None or c.killed_on_purpose or rc == 0:
                 continue
             if rc == AGENT_EXIT_DATA:
                 data_lost = True
-                problems.append(f"robot {c.robot} could not record everything (see {c.log_path.name})")
+                exits.setdefault("could not record everything (see logs/)", []).append(c.robot)
             elif rc == AGENT_EXIT_LAUNCHER_GONE:
-                problems.append(f"robot {c.robot} stopped: it lost its launcher")
+                exits.setdefault("stopped: lost the launcher", []).append(c.robot)
             else:
                 how = f"signal {signal.Signals(-rc).name}" if rc < 0 else f"code {rc}"
-                problems.append(f"robot {c.robot} exited with {how}")
+                exits.setdefault(f"exited with {how}", []).append(c.robot)
+        for what, ids in exits.items():
+            problems.append(f"{_robots(sorted(set(ids)))} {what}")
         threshold = _usable_threshold(m)
         if started and threshold is not None:
             low = sorted((v["usable_ratio"], name) for name, v in summary.get("links", {}).items()
@@ -749,6 +780,11 @@ class Launcher:
                 "min_usable_ratio": threshold, "summary": what}
 
 
+def _robots(ids: list[int]) -> str:
+    """'robot 3' or 'robots 0-2, 5'."""
+    return f"robot {ids[0]}" if len(ids) == 1 else f"robots {id_ranges(ids)}"
+
+
 def _usable_threshold(mission: MissionLike) -> float | None:
     """The usable ratio under which a link fails the run: the mission's ``network.min_usable_ratio``;
     by default 0.5, or no threshold when the mission injects network faults (set one to judge them)."""
@@ -770,6 +806,18 @@ def id_ranges(ids: list[int]) -> str:
         else:
             out.append(str(i))
     return ", ".join(out)
+
+
+def _cpu_state(pid: int | None) -> tuple[str, float] | None:
+    """(state letter, CPU seconds used) of a process from /proc; None where it cannot be read."""
+    if pid is None:
+        return None
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return fields[0], (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _close_pipe(proc: subprocess.Popen[bytes]) -> None:
