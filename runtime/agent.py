@@ -51,9 +51,9 @@ STATUS_PERIOD_S = 0.25  # progress for the launcher: a few times a second is ple
 EXIT_RECORDING = 3
 """Exit code of an agent that ran its ticks but whose recording (or counters file) failed."""
 
-EXIT_OK, EXIT_FAILED, EXIT_DATA, EXIT_LAUNCHER_GONE = 0, 1, EXIT_RECORDING, 4
-"""An agent's exit codes: done; failed; its recording failed (the robot went on, data were lost);
-it stopped because its launcher was gone (docs/reliability.md)."""
+EXIT_OK, EXIT_FAILED, EXIT_LAUNCHER_GONE = 0, 1, 4
+"""An agent's other exit codes: done; failed; it stopped because its launcher was gone
+(docs/reliability.md)."""
 
 CONNECT_TIMEOUT_MS = 30_000
 """How long an agent keeps trying to reach its hub at start-up (a busy hub answers late)."""
@@ -214,6 +214,51 @@ def tick_record(k: int, t: float, lateness: float, host: RobotHost, out: TickOut
     }
 
 
+def parent_gone() -> bool:
+    """A supervised agent's parent is no longer the launcher that started it (it died)."""
+    import os
+
+    return str(os.getppid()) != os.environ.get(LAUNCHER_PID_ENV, str(os.getppid()))
+
+
+class ParentPipe:
+    """Standard input of a supervised agent: the launcher's pipe, read on the event loop.
+
+    A line ``go`` sets :attr:`go` (a standby process takes the robot over); EOF (the launcher
+    exited, kill -9 included) sets :attr:`closed` and calls ``on_close``.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, on_close: Any) -> None:
+        import os
+        import sys
+
+        self._loop, self._on_close = loop, on_close
+        self._fd = sys.stdin.fileno()
+        self._buf = bytearray()
+        self.go = asyncio.Event()
+        self.closed = asyncio.Event()
+        os.set_blocking(self._fd, False)
+        loop.add_reader(self._fd, self._readable)
+
+    def _readable(self) -> None:
+        import os
+
+        try:
+            data = os.read(self._fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self._loop.remove_reader(self._fd)
+            self.closed.set()
+            self._on_close()
+            return
+        self._buf.extend(data)
+        if b"\n" in self._buf and bytes(self._buf).startswith(b"go"):
+            self.go.set()
+
+
 class Agent:
     """One robot process. ``async with Agent(cfg) as a: await a.run()``."""
 
@@ -246,6 +291,7 @@ class Agent:
         self.stop_reason: str | None = None
         self._launcher_watch: Any = None
         self._launcher_seen: float | None = None  # monotonic time the launcher's token was last seen
+        self._pipe: ParentPipe | None = None
 
     def _check_id(self) -> None:
         if not 0 <= self.cfg.robot_id < self.mission.n_robots:
@@ -256,6 +302,9 @@ class Agent:
     async def __aenter__(self) -> Agent:
         from runtime import zenohcfg
         from runtime.transport.zenoh import ZenohTransport, open_session
+
+        if self.cfg.supervised:  # from the start: a launcher that dies during set-up is noticed too
+            self._pipe = ParentPipe(asyncio.get_running_loop(), lambda: self.launcher_gone("its pipe closed"))
 
         if self.cfg.zenoh_config is not None:
             overrides: dict[str, Any] = {"connect/endpoints": list(self.cfg.connect)} if self.cfg.connect else {}
@@ -327,34 +376,15 @@ class Agent:
 
     async def _await_go(self) -> None:
         """Standby: block until the launcher writes ``go`` on our standard input (EOF: it is gone)."""
-        import os
-        import sys
-
-        loop = asyncio.get_running_loop()
-        fd = sys.stdin.fileno()
-        got: asyncio.Future[bool] = loop.create_future()
-        buf = bytearray()
-
-        def readable() -> None:
-            try:
-                data = os.read(fd, 64)
-            except BlockingIOError:
-                return
-            except OSError:
-                data = b""
-            buf.extend(data)
-            if (not data or b"\n" in buf) and not got.done():
-                got.set_result(bytes(buf).startswith(b"go"))
-
-        os.set_blocking(fd, False)
-        loop.add_reader(fd, readable)
+        pipe = self._pipe
+        if pipe is None:
+            raise FleetError(f"robot {self.robot_id}: --standby needs --supervised (the launcher's pipe)")
         log.info("robot %d: ready, standing by for restart %d", self.robot_id, self.cfg.restart)
-        try:
-            go = await got
-        finally:
-            loop.remove_reader(fd)
-        if not go:
-            self.launcher_gone("its pipe closed while standing by")
+        go, closed = asyncio.ensure_future(pipe.go.wait()), asyncio.ensure_future(pipe.closed.wait())
+        await asyncio.wait([go, closed], return_when=asyncio.FIRST_COMPLETED)
+        go.cancel()
+        closed.cancel()
+        if not pipe.go.is_set():
             raise FleetError(f"robot {self.robot_id}: the launcher went away before the restart")
         log.info("robot %d: taking over (restart %d)", self.robot_id, self.cfg.restart)
 
@@ -399,13 +429,10 @@ class Agent:
             return
         log.info("robot %d: serving %d recording files to the launcher", self.robot_id, len(server.data))
         deadline = time.monotonic() + SERVE_TIMEOUT_S
-        seen = time.monotonic()  # serve while the launcher can be reached, for at most the timeout
+        self._launcher_seen = time.monotonic()  # serve while the launcher can be reached, at most the timeout
         try:
             while not server.done.is_set() and time.monotonic() < deadline:
-                watch = self._launcher_watch
-                if watch is not None and "launcher" in watch.alive():
-                    seen = time.monotonic()
-                elif time.monotonic() - seen > LAUNCHER_TIMEOUT_S:
+                if (self._launcher_absence() or 0.0) > LAUNCHER_TIMEOUT_S:
                     break
                 await asyncio.sleep(0.05)
         finally:
@@ -464,20 +491,12 @@ class Agent:
         asyncio.get_running_loop().create_task(self._classify_signal())
 
     async def _classify_signal(self, within: float = 1.0) -> None:
-        import os
-
         deadline = time.monotonic() + within
         while time.monotonic() < deadline and self.stop_reason is None:
-            if str(os.getppid()) != os.environ.get(LAUNCHER_PID_ENV, str(os.getppid())):
+            if parent_gone():
                 self.launcher_gone("its parent died")
                 break
-            try:
-                if os.read(0, 4096) == b"":
-                    self.launcher_gone("its pipe closed")
-                    break
-            except (BlockingIOError, OSError):
-                pass
-            await asyncio.sleep(0.02)
+            await asyncio.sleep(0.02)  # meanwhile the pipe's reader sees its EOF, if it comes
         self._stop_on_signal()
 
     def _stop_on_signal(self) -> None:
@@ -516,14 +535,22 @@ class Agent:
                 self.stop_reason = "stop"
                 self.stop.set()
                 break
-        watch = self._launcher_watch
-        if watch is not None and self.cfg.launcher_timeout is not None and not self.stop.is_set():
-            now = time.monotonic()
-            if "launcher" in watch.alive():
-                self._launcher_seen = now
-            elif self._launcher_seen is not None and now - self._launcher_seen > float(self.cfg.launcher_timeout or 0):
-                self.launcher_gone(f"its liveliness token has been gone for {now - self._launcher_seen:.1f} s")
+        if self.cfg.launcher_timeout is not None and not self.stop.is_set():
+            gone = self._launcher_absence()
+            if gone is not None and gone > self.cfg.launcher_timeout:
+                self.launcher_gone(f"its liveliness token has been gone for {gone:.1f} s")
         return self.stop.is_set()
+
+    def _launcher_absence(self) -> float | None:
+        """How long the launcher's liveliness token has been gone [s]: 0 while it is there, None
+        before it was ever seen (or when it is not followed)."""
+        watch = self._launcher_watch
+        if watch is None:
+            return None
+        now = time.monotonic()
+        if "launcher" in watch.alive():
+            self._launcher_seen = now
+        return None if self._launcher_seen is None else now - self._launcher_seen
 
     async def _wait_start(self) -> StartMessage | None:
         deadline = time.monotonic() + self.cfg.start_timeout
@@ -677,35 +704,11 @@ class Agent:
         return EXIT_RECORDING if code == 0 and self.recording_error is not None else code
 
 
-def _watch_parent_pipe(loop: asyncio.AbstractEventLoop, agent: Agent) -> None:
-    """Standard input is the launcher's pipe: at EOF (the launcher exited, kill -9 included) stop."""
-    import os
-    import sys
-
-    fd = sys.stdin.fileno()
-
-    def readable() -> None:
-        try:
-            data = os.read(fd, 4096)
-        except BlockingIOError:
-            return
-        except OSError:
-            data = b""
-        if not data:
-            loop.remove_reader(fd)
-            agent.launcher_gone("its pipe closed")
-
-    os.set_blocking(fd, False)
-    loop.add_reader(fd, readable)
-
-
 async def _main(cfg: AgentConfig) -> int:
     loop = asyncio.get_running_loop()
     async with Agent(cfg) as agent:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, agent.on_signal)
-        if cfg.supervised:
-            _watch_parent_pipe(loop, agent)
         code = await agent.run()
     return agent.exit_code(code)  # after the recording and robot-<i>.json are closed
 
@@ -713,12 +716,10 @@ async def _main(cfg: AgentConfig) -> int:
 def run_agent(cfg: AgentConfig) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if cfg.supervised:
-        import os
-
         from runtime.hubproc import parent_death_signal
 
         parent_death_signal(signal.SIGTERM)  # besides the pipe: the kernel's word that the launcher died
-        if str(os.getppid()) != os.environ.get(LAUNCHER_PID_ENV, str(os.getppid())):
+        if parent_gone():
             return EXIT_LAUNCHER_GONE  # it died while we were starting, before we could follow it
     try:
         import uvloop  # a finer timer and cheaper wake-ups than the default loop

@@ -29,8 +29,8 @@ import msgpack
 import numpy as np
 
 from runtime import auth, keys, missionfile, rundir
-from runtime.agent import EXIT_DATA as AGENT_EXIT_DATA
 from runtime.agent import EXIT_LAUNCHER_GONE as AGENT_EXIT_LAUNCHER_GONE
+from runtime.agent import EXIT_RECORDING as AGENT_EXIT_RECORDING
 from runtime.agent import LAUNCHER_PID_ENV, START_REPEAT_S, StartMessage, stop_payload
 from runtime.app import App, MissionLike
 from runtime.deploy import MissionServer
@@ -736,7 +736,7 @@ class Launcher:
             rc = c.proc.returncode
             if rc is None or c.killed_on_purpose or rc == 0:
                 continue
-            if rc == AGENT_EXIT_DATA:
+            if rc == AGENT_EXIT_RECORDING:
                 data_lost = True
                 exits.setdefault("could not record everything (see logs/)", []).append(c.robot)
             elif rc == AGENT_EXIT_LAUNCHER_GONE:
