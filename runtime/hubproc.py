@@ -46,28 +46,24 @@ def parent_death_signal(sig: int = signal.SIGTERM) -> bool:
 
 
 def hub_config(spec: dict[str, Any]) -> tuple[Any, Any]:
-    """(router config, client config of a throw-away checker or None) from the launcher's spec."""
+    """(router config, the launcher's SecuritySpec for the self-check or None) from the launcher's spec."""
     from runtime import zenohcfg
 
     listen = list(spec["listen"])
     certs = spec.get("certs")
+    launcher = None
     if not certs:
         config = zenohcfg.router_config(listen)
-        config.insert_json5("transport/link/tx/lease", str(int(spec.get("lease_ms", HUB_LEASE_MS))))
-        return config, None
-    from runtime.security import (
-        SecuritySpec,
-        apply_router_security,
-        secure_endpoint,
-    )
+    else:
+        from runtime.security import SecuritySpec, apply_router_security, secure_endpoint
 
-    d = Path(certs)
-    router = SecuritySpec.from_dir(d, "router", mtls=spec.get("mtls", False), usrpwd=spec.get("usrpwd", False),
-                                   acl=spec.get("acl", False))
-    config = apply_router_security(zenohcfg.router_config([secure_endpoint(e) for e in listen]), router,
-                                   fleet=spec["fleet"], robots=int(spec["robots"]))
+        d = Path(certs)
+        mtls, usrpwd = spec.get("mtls", False), spec.get("usrpwd", False)
+        router = SecuritySpec.from_dir(d, "router", mtls=mtls, usrpwd=usrpwd, acl=spec.get("acl", False))
+        config = apply_router_security(zenohcfg.router_config([secure_endpoint(e) for e in listen]), router,
+                                       fleet=spec["fleet"], robots=int(spec["robots"]))
+        launcher = SecuritySpec.from_dir(d, "launcher", mtls=mtls, usrpwd=usrpwd)
     config.insert_json5("transport/link/tx/lease", str(int(spec.get("lease_ms", HUB_LEASE_MS))))
-    launcher = SecuritySpec.from_dir(d, "launcher", mtls=spec.get("mtls", False), usrpwd=spec.get("usrpwd", False))
     return config, launcher
 
 

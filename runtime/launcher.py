@@ -372,7 +372,7 @@ class Launcher:
     def _hub_reachable(self, timeout: float = 2.0) -> bool:
         """Can a fresh client reach the hub and get its answer? (Our own session may just be late.)"""
         from runtime import zenohcfg
-        from runtime.transport.zenoh import close_session, open_session, ping_hub
+        from runtime.transport.zenoh import probe_hub
 
         assert self.hubproc is not None
         config = zenohcfg.client_config([self.hubproc.endpoint], timeout_ms=int(timeout * 1000))
@@ -382,13 +382,10 @@ class Launcher:
 
             config = apply_client_security(config, spec)
         try:
-            client = open_session(config, timeout=timeout + 1.0)
-        except Exception:
+            probe_hub(config, self.hubproc.zid, timeout + 1.0, close_timeout=1.0)
+        except Exception:  # no answer, or no session at all
             return False
-        try:
-            return ping_hub(client, timeout=timeout) == self.hubproc.zid
-        finally:
-            close_session(client, timeout=1.0)
+        return True
 
     def _agent_security_args(self, i: int) -> list[str]:
         if self.cfg.certs is None:

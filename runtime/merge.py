@@ -260,12 +260,14 @@ class Schedule:
         self.T = mission.sample_time
         self.faults = getattr(mission, "robot_faults", None)
         self.proximity = mission.topology.needs_positions()
-
-    def up(self, robot: int, k: int) -> bool:
-        """Is ``robot`` meant to tick (and publish) at tick k: not killed, not stalled by the mission?"""
+        times = np.arange(n_ticks) * self.T
+        # up[i, k]: robot i is meant to tick (and publish) at tick k: not killed, not stalled.
+        self.up = np.ones((mission.n_robots, n_ticks), dtype=bool)
         f = self.faults
-        t = k * self.T
-        return f is None or not (f.down(robot, t) or f.stalled(robot, t))
+        for i in sorted({x.robot for x in f.faults}) if f is not None else ():
+            self.up[i] = [not (f.down(i, t) or f.stalled(i, t)) for t in times]
+        # The graph index in force at each tick (a schedule, not positions).
+        self._graph = np.array([mission.topology.index_at(t) for t in times], dtype=int)
 
     def restart_times(self, robot: int) -> list[float]:
         """Mission times at which the mission restarts ``robot``."""
@@ -279,27 +281,26 @@ class Schedule:
         return [int(math.ceil(at / self.T - 1e-9)) for at in self.restart_times(robot)]
 
     def due_ticks(self, robot: int) -> set[int]:
-        return {k for k in range(self.n_ticks) if self.up(robot, k)}
+        return set(np.flatnonzero(self.up[robot]).tolist())
 
     def messages_due(self, j: int, i: int) -> int:
         """Estimates j was meant to send i: one per tick k at which j runs and i runs at k + 1 (the
         estimate of tick k is for tick k + 1), whatever the graph in force."""
-        return sum(1 for k in range(self.n_ticks - 1) if self.up(j, k) and self.up(i, k + 1))
+        return int(np.count_nonzero(self.up[j, :-1] & self.up[i, 1:]))
 
     def link_due(self, j: int, i: int, receiver: RobotStream | None) -> int:
         """Ticks k >= 1 at which i was meant to use j's estimate of tick k-1: both meant to run and
         the link j -> i in force (by the schedule; for a proximity graph, as i saw it)."""
-        due = 0
-        topo = self.mission.topology
-        for k in range(1, self.n_ticks):
-            if not (self.up(i, k) and self.up(j, k - 1)):
-                continue
-            if self.proximity:
-                ok = receiver is not None and k in receiver.in_force.get(j, ())
-            else:
-                ok = j in topo.in_neighbours(k * self.T, i)
-            due += ok
-        return due
+        both = np.zeros(self.n_ticks, dtype=bool)
+        both[1:] = self.up[i, 1:] & self.up[j, :-1]
+        if self.proximity:
+            seen = receiver.in_force.get(j, set()) if receiver is not None else set()
+            in_force = np.isin(np.arange(self.n_ticks), list(seen))
+        else:
+            graphs = self.mission.topology.graphs
+            edge = np.array([j in g.in_neighbours[i] for g in graphs], dtype=bool)
+            in_force = edge[self._graph]
+        return int(np.count_nonzero(both & in_force))
 
 
 def read_stats(path: Path) -> dict[str, Any]:

@@ -341,6 +341,22 @@ def ping_hub(session: zenoh.Session, timeout: float = 1.0) -> str | None:
     return None
 
 
+def probe_hub(client: zenoh.Config, zid: str, timeout: float, *, close_timeout: float = 2.0,
+              what: str = "") -> float:
+    """Open a throw-away client with ``client`` and ping the hub of Zenoh id ``zid``; returns the
+    round trip [s]. Raises :class:`TransportError` if no answer comes within ``timeout`` [s]."""
+    deadline = time.monotonic() + timeout
+    session = open_session(client, timeout=timeout)
+    try:
+        while (left := deadline - time.monotonic()) > 0:
+            t0 = time.monotonic()
+            if ping_hub(session, timeout=min(left, 0.5)) == zid:
+                return time.monotonic() - t0
+        raise TransportError(f"{what or 'hub ' + zid} did not answer within {timeout:g} s")
+    finally:
+        close_session(session, timeout=close_timeout)
+
+
 class Hub:
     """The fleet's router: a Zenoh session in router mode that every robot connects to.
 
@@ -416,18 +432,9 @@ class Hub:
         by default a plain client of :attr:`endpoint`. Raises :class:`TransportError` if no
         answer comes within ``timeout`` [s].
         """
-        deadline = time.monotonic() + timeout
         cfg = client if client is not None else zenohcfg.client_config([self.endpoint],
                                                                          timeout_ms=max(1, int(timeout * 1000)))
-        client = open_session(cfg, timeout=timeout)
-        try:
-            while (left := deadline - time.monotonic()) > 0:
-                t0 = time.monotonic()
-                if ping_hub(client, timeout=min(left, 0.5)) == self.zid:
-                    return time.monotonic() - t0
-            raise TransportError(f"hub at {self.endpoint} did not answer within {timeout:g} s")
-        finally:
-            close_session(client, timeout=self.close_timeout)
+        return probe_hub(cfg, self.zid, timeout, close_timeout=self.close_timeout, what=f"hub at {self.endpoint}")
 
     def close(self) -> bool:
         """Close the hub within ``close_timeout`` [s]. Idempotent, never raises."""
