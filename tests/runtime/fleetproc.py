@@ -13,8 +13,11 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
-from tests.conftest import ROOT
+import yaml
+
+from tests.conftest import CONFIGS, ROOT
 
 
 class Proc:
@@ -146,3 +149,13 @@ def injecting(one_round: Callable[[int], None], period: float = 0.01) -> Iterato
     finally:
         stop.set()
         th.join(timeout=5)
+
+
+def experiment1_file(tmp_path: Path, name: str = "e1run", **over: Any) -> Path:
+    """Experiment 1, 30 s long by default, with ``over`` applied, written into ``tmp_path``."""
+    raw = yaml.safe_load((CONFIGS / "experiment1.yaml").read_text())
+    raw.update({"duration": 30.0, "name": name})
+    raw.update(over)
+    p = tmp_path / f"{raw['name']}.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    return p

@@ -29,6 +29,7 @@ from runtime.sim import simulate
 from tests.conftest import CONFIGS
 from tests.runtime.fleetproc import (
     Proc,
+    experiment1_file,
     fleet_process,
     injecting,
     kill_pids,
@@ -41,12 +42,7 @@ pytestmark = pytest.mark.processes
 
 
 def mission_file(tmp_path: Path, **over: Any) -> Path:
-    raw = yaml.safe_load((CONFIGS / "experiment1.yaml").read_text())
-    raw.update({"duration": 30.0, "name": "e1run"})
-    raw.update(over)
-    p = tmp_path / f"{raw['name']}.yaml"
-    p.write_text(yaml.safe_dump(raw))
-    return p
+    return experiment1_file(tmp_path, **{"name": "e1run", **over})
 
 
 def metrics(run_dir: Path) -> dict[str, np.ndarray]:

@@ -23,6 +23,7 @@ from runtime.runs import read_messages
 from tests.conftest import CONFIGS
 from tests.runtime.fleetproc import (
     Proc,
+    experiment1_file,
     fleet_process,
     kill_pids,
     pid_alive,
@@ -34,12 +35,7 @@ pytestmark = pytest.mark.processes
 
 
 def mission_file(tmp_path: Path, **over: Any) -> Path:
-    raw = yaml.safe_load((CONFIGS / "experiment1.yaml").read_text())
-    raw.update({"duration": 30.0, "name": "honest"})
-    raw.update(over)
-    p = tmp_path / f"{raw['name']}.yaml"
-    p.write_text(yaml.safe_dump(raw))
-    return p
+    return experiment1_file(tmp_path, **{"name": "honest", **over})
 
 
 def ticks_recorded(path: Path) -> int:
