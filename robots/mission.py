@@ -24,6 +24,7 @@ from runtime import missionfile, schema
 from runtime.errors import MissionError
 from runtime.faults import NetworkFaults, check_override_edges, parse_network_faults
 from runtime.robotfaults import RobotFaults, parse_robot_faults
+from runtime.runspec import Links, RunSpec, Timing, default_max_age, tick_count
 from runtime.topology import Schedule, parse_schedule
 
 LAWS = ("unsaturated", "saturated", "scaled")
@@ -99,7 +100,23 @@ class Mission:
     @property
     def n_ticks(self) -> int:
         """Ticks at t_k = k*T for k = 0 .. n_ticks-1, covering [0, duration]."""
-        return int(math.floor(self.duration / self.sample_time + 1e-9)) + 1
+        return self.run_spec().timing.n_ticks
+
+    @functools.cached_property
+    def _run_spec(self) -> RunSpec:
+        return RunSpec(
+            timing=Timing(self.sample_time, self.duration),
+            topology=self.topology,
+            links=Links(self.max_age, self.link_timeout, self.min_usable_ratio),
+            network_faults=self.network_faults,
+            robot_faults=self.robot_faults,
+            needs_truth=self.needs_truth,
+            allow_large=self.allow_large,
+        )
+
+    def run_spec(self) -> RunSpec:
+        """What the runtime reads of this mission (built once)."""
+        return self._run_spec
 
     def resolved(self) -> dict[str, Any]:
         out = copy.deepcopy(self.raw)
@@ -143,7 +160,7 @@ def parse(raw: Any, source: str = "") -> Mission:
     if duration < T:
         raise MissionError("duration", f"must be at least one sample_time ({T:g} s), got {duration:g}")
     ratio = duration / T
-    ticks = math.floor(ratio + 1e-9) + 1 if ratio < 1e18 else math.inf
+    ticks = tick_count(duration, T) if ratio < 1e18 else math.inf
     if ticks > MAX_TICKS and (not allow_large or ticks == math.inf):
         raise MissionError(_size_field(T), f"duration {duration:g} s / sample_time {T:g} s is {ratio + 1:.3g} ticks, "
                            f"more than the {MAX_TICKS} a mission may have"
@@ -204,7 +221,7 @@ def parse(raw: Any, source: str = "") -> Mission:
 
     net = root.section("network", {})
     net_raw = net.raw
-    max_age = net.number("max_age", 3 * T, lo=0.0, lo_open=True)
+    max_age = net.number("max_age", default_max_age(T), lo=0.0, lo_open=True)
     link_timeout = net.get("link_timeout", None)
     if link_timeout is not None:
         link_timeout = schema.number(link_timeout, "network.link_timeout", lo=0.0, lo_open=True)
@@ -318,7 +335,7 @@ def scale_headroom(reference: Any, n: int, dims: int, duration: float, T: float,
     (the law is only evaluated at the ticks t_k = k T, so the guarantee is exact).
     """
     best = math.inf
-    for k in range(int(math.floor(duration / T + 1e-9)) + 1):
+    for k in range(tick_count(duration, T)):
         ref = reference.sample(k * T)
         f = np.abs(formation.j2_pinv_apply(ref.ds2d) + ref.ds1d)  # (N, n)
         b = f.sum(axis=1)

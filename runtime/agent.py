@@ -583,9 +583,11 @@ class Agent:
         if start is None:
             return
         self.start = start
-        period = m.sample_time / start.speed
+        spec = m.run_spec()
+        T = spec.timing.sample_time
+        period = T / start.speed
         self._status_every = max(1, round(STATUS_PERIOD_S / period))
-        n_ticks = int(math.floor(m.duration / m.sample_time + 1e-9)) + 1
+        n_ticks = spec.timing.n_ticks
         # Deadlines on the monotonic clock, anchored once to the wall clock of the start.
         loop = asyncio.get_running_loop()
         now_ns = time.time_ns()
@@ -593,7 +595,7 @@ class Agent:
             now_ns += int(self.clock.offset_s * 1e9)
         anchor = loop.time() + (start.t0_unix_ns - now_ns) * 1e-9
         anchor += start.stagger * period * self.robot_id / m.n_robots
-        offset = self.mission.robot_faults.clock_offset(self.robot_id) if hasattr(self.mission, "robot_faults") else 0.0
+        offset = spec.robot_faults.clock_offset(self.robot_id)
         anchor -= offset / start.speed  # a clock ahead by `offset` ticks that much earlier
         k = max(0, math.ceil((loop.time() - anchor) / period - 1e-9))  # a late joiner starts now
         if k:
@@ -610,16 +612,16 @@ class Agent:
                 # decision and sent nothing, while the robot kept executing its last command.
                 skipped = min(int(late // period), n_ticks - k)
                 for j in range(k, k + skipped):
-                    self._record_held(j, j * m.sample_time)
+                    self._record_held(j, j * T)
                 self.stats.missed += skipped
                 k += skipped
                 if k >= n_ticks:
                     break
                 late -= skipped * period
-            t = k * m.sample_time
+            t = k * T
             w0 = time.perf_counter()
             out = self.host.step(t)
-            self.host.publish(t + m.sample_time, out, sent=t)
+            self.host.publish(t + T, out, sent=t)
             w1 = time.perf_counter()
             self.stats.lateness.add(late)
             self.missing_total += len(self.host.last_missing)

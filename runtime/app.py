@@ -17,23 +17,25 @@ from typing import Any, Protocol
 import numpy as np
 
 from runtime.errors import AppError
-from runtime.topology import Schedule
+from runtime.runspec import RunSpec
 
 DEFAULT_APP = "formation"
 
 
 class MissionLike(Protocol):
-    """The fields of a mission that the runtime itself reads."""
+    """What the runtime reads of an application's mission: who it is, the shape of the payload
+    its robots exchange, and its :class:`runtime.runspec.RunSpec` (timing, topology, links,
+    faults); never the application's own fields."""
 
     name: str
     fleet: str
     seed: int
     n_robots: int
-    sample_time: float
-    duration: float
-    topology: Schedule
-    max_age: float
     payload_shape: tuple[int, ...]
+
+    def run_spec(self) -> RunSpec:
+        """The runtime's settings of this mission (the same object at every call)."""
+        ...
 
     def resolved(self) -> dict[str, Any]:
         """The mission as a plain mapping with every default filled in (written as mission.yaml)."""

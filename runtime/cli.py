@@ -195,7 +195,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         if _recording_broken(run_dir):
             return _recording_failed(run_dir, mission, "its file was not completed")
         s = result.summary
-        _say(f"{mission.name}: simulated {mission.duration:g} s ({s['ticks']} ticks, {mission.n_robots} robots) "
+        _say(f"{mission.name}: simulated {mission.run_spec().timing.duration:g} s ({s['ticks']} ticks, {mission.n_robots} robots) "
              f"in {result.wall_time:.2f} s ({s['realtime_factor']:.0f}x real time)")
         for line in s.get("headline", []):
             _say("  " + line)
@@ -225,7 +225,7 @@ def _recording_failed(run_dir: Path, mission: Any, why: str) -> int:
         last = load_run(run_dir).last_time if mcap.is_file() else None
     except FleetError:
         last = None
-    held = "nothing" if last is None else f"t <= {last:.4g} s of {mission.duration:g} s"
+    held = "nothing" if last is None else f"t <= {last:.4g} s of {mission.run_spec().timing.duration:g} s"
     try:
         free = f"{shutil.disk_usage(run_dir).free / 1e6:.1f} MB free now"
     except OSError:
@@ -245,7 +245,7 @@ measured in docs/benchmarks.md), unless the mission says ``allow_large: true``."
 def _check_local_robots(args: argparse.Namespace) -> None:
     _app, mission = missionfile.load(args.mission)
     local = len(set(args.only)) if args.only is not None else mission.n_robots
-    if local > MAX_LOCAL_ROBOTS and not getattr(mission, "allow_large", False):
+    if local > MAX_LOCAL_ROBOTS and not mission.run_spec().allow_large:
         raise FleetError(f"robots.count: fleet run would start {local} robot processes on this host, more than "
                          f"{MAX_LOCAL_ROBOTS} (one process of 65-100 MB per robot): split the fleet over hosts "
                          "with --only, or use fleet sim")

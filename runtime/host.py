@@ -23,7 +23,7 @@ from runtime.world import TruthBoard, decode_truth, encode_truth
 def potential_in_neighbours(mission: MissionLike, robot: int) -> tuple[int, ...]:
     """Every robot that may send to ``robot`` at some time of the schedule (subscribe to these only)."""
     senders: set[int] = set()
-    for g in mission.topology.graphs:
+    for g in mission.run_spec().topology.graphs:
         if g.proximity is not None:
             return tuple(j for j in range(mission.n_robots) if j != robot)
         senders.update(g.in_neighbours[robot])
@@ -37,7 +37,7 @@ def resume_state(record: dict[str, Any], restart: int) -> dict[str, Any]:
 
 def needs_truth(mission: MissionLike) -> bool:
     """Does the simulated physics need every robot's true pose (proximity links, laser)?"""
-    return mission.topology.needs_positions() or bool(getattr(mission, "needs_truth", False))
+    return mission.run_spec().shares_truth
 
 
 @dataclass
@@ -53,11 +53,13 @@ class RobotHost:
                  incarnation: int, truth: TruthBoard | None = None, key: bytes | None = None,
                  run: int = 0) -> None:
         self.mission = mission
+        self.spec = spec = mission.run_spec()
+        self.T = spec.timing.sample_time
         self.program = program
         self.robot_id = program.robot_id
         self.now = 0.0  # the robot's own mission time of the tick in progress
-        faults = getattr(mission, "network_faults", None)
-        if faults is not None and faults.enabled:
+        faults = spec.network_faults
+        if faults.enabled:
             # Faults act where a real network would: on each link into this robot, seeded per link.
             transport = FaultyTransport(transport, faults, receiver=program.robot_id, seed=mission.seed,
                                         clock=lambda: self.now, sender_of=est_sender(mission.fleet))
@@ -68,7 +70,7 @@ class RobotHost:
         self.fleet_key = key
         self.inbox = Inbox(mission.fleet, mission.n_robots, tuple(mission.payload_shape), key=key, run=run)
         self.run = run
-        self._max_age = max_age_ticks(mission.max_age, mission.sample_time)
+        self._max_age = max_age_ticks(spec.links.max_age, self.T)
         self.subs: dict[int, Subscription] = {
             j: transport.subscribe(est_key(mission.fleet, j))
             for j in potential_in_neighbours(mission, self.robot_id)
@@ -98,30 +100,29 @@ class RobotHost:
     def step(self, t: float) -> TickOutput:
         """Take in what arrived, pick the fresh in-neighbour estimates in force at t, tick."""
         self.now = t
-        T = self.mission.sample_time
-        k = round(t / T)  # the tick of t = k T
+        T = self.T
+        k = self.spec.timing.tick_of(t)  # the tick of t = k T
         for j, sub in self.subs.items():
             for payload in sub.drain():
                 self.inbox.offer(payload, expected_src=j, now=k)
         self._take_truth()
         positions = self.truth.positions if self.truth is not None else None
-        senders = self.mission.topology.in_neighbours(t, self.robot_id, positions)
+        senders = self.spec.topology.in_neighbours(t, self.robot_id, positions)
         fresh = self.inbox.fresh(senders, k, self._max_age)
         self.last_ages = {j: (k - env.k) * T for j, env in fresh.items()}
         self.last_missing = [j for j in senders if j not in fresh]
         if fresh or self._last_link_t is None:
             self._last_link_t = t
-        timeout = getattr(self.mission, "link_timeout", None)
+        timeout = self.spec.links.link_timeout
         # Cut off from every in-neighbour for too long: stop the robot rather than drive on
         # stale estimates, until a fresh estimate arrives again.
         self.safe_stop = bool(timeout is not None and senders and t - self._last_link_t > timeout)
-        faults = getattr(self.mission, "robot_faults", None)
         if hasattr(self.program, "actuators_enabled"):
             # A blocked robot: its process runs, its commands do not move it.
-            blocked = faults is not None and faults.blocked(self.robot_id, t)
+            blocked = self.spec.robot_faults.blocked(self.robot_id, t)
             self.program.actuators_enabled = not (blocked or self.safe_stop)
         out = self.program.tick(t, {j: env.data for j, env in fresh.items()})
-        self.share_truth(t + self.mission.sample_time)
+        self.share_truth(t + T)
         return out
 
     def hold(self, t: float) -> TickOutput:
@@ -130,9 +131,9 @@ class RobotHost:
         self._take_truth()
         positions = self.truth.positions if self.truth is not None else None
         self.last_ages = {}
-        self.last_missing = list(self.mission.topology.in_neighbours(t, self.robot_id, positions))
-        out = TickOutput(publish=None, record=self.program.hold(t, self.mission.sample_time))
-        self.share_truth(t + self.mission.sample_time)
+        self.last_missing = list(self.spec.topology.in_neighbours(t, self.robot_id, positions))
+        out = TickOutput(publish=None, record=self.program.hold(t, self.T))
+        self.share_truth(t + self.T)
         return out
 
     def _take_truth(self) -> None:
@@ -172,7 +173,7 @@ class RobotHost:
             self.key,
             envelope.encode(self.mission.fleet, self.robot_id, self.incarnation, self.seq,
                             t_payload, out.publish, sent=sent, key=self.fleet_key,
-                            tick=round(t_payload / self.mission.sample_time), run=self.run),
+                            tick=self.spec.timing.tick_of(t_payload), run=self.run),
         )
         self.sent += 1
 

@@ -307,11 +307,8 @@ class Launcher:
     def _spawn_standbys(self, mission_file: Path, endpoint: str, run_dir: Path) -> None:
         """One process per scheduled restart of a local robot, started now and standing by: at the
         restart it only resumes the robot's pose, instead of importing and connecting first."""
-        faults = getattr(self.mission, "robot_faults", None)
-        if faults is None:
-            return
         count: dict[int, int] = {}
-        for f in faults.timed():
+        for f in self.mission.run_spec().robot_faults.timed():
             if f.kind == "restart" and f.robot in self.local:
                 count[f.robot] = count.get(f.robot, 0) + 1
                 self._spawn(f.robot, mission_file, endpoint, run_dir, count[f.robot], standby=True)
@@ -446,8 +443,9 @@ class Launcher:
     def _supervise(self, hub: Any, start: StartMessage, watcher: Any, status: dict[int, Any]) -> int:
         m = self.mission
         session = hub.session
-        period = m.sample_time / start.speed
-        n_ticks = int(math.floor(m.duration / m.sample_time + 1e-9)) + 1
+        timing = m.run_spec().timing
+        period = timing.sample_time / start.speed
+        n_ticks = timing.n_ticks
         t0 = start.t0_unix_ns * 1e-9
         end_wall = t0 + (n_ticks - 1) * period
         start_key = keys.ctl_key(m.fleet, "start")
@@ -455,14 +453,14 @@ class Launcher:
         failed = False
         latest: dict[int, dict[str, Any]] = {}
         seen_alive = set(watcher.alive())
-        faults = getattr(m, "robot_faults", None)
-        pending = [f for f in faults.timed() if f.robot in self.local] if faults is not None else []
+        faults = m.run_spec().robot_faults
+        pending = [f for f in faults.timed() if f.robot in self.local]
         conts: list[tuple[float, int]] = []  # (mission time, robot) of SIGCONTs due
         restarts: dict[int, int] = {}
         last_loop = time.monotonic()
         hub_silent_since: float | None = None  # monotonic time our session lost its hub
         settle_until = 0.0  # after a stall of the launcher itself, give its session time to come back
-        with LazyProgress(m.duration, f"run {m.name}", enabled=self.cfg.progress, delay=0.0) as bar:
+        with LazyProgress(timing.duration, f"run {m.name}", enabled=self.cfg.progress, delay=0.0) as bar:
             while not self.stop.is_set():
                 now = time.time()
                 mono = time.monotonic()
@@ -503,8 +501,8 @@ class Launcher:
                 if connected and mono >= settle_until:
                     alive_now = set(watcher.alive())
                     # After the last tick the robots leave as they should: only earlier is it news.
-                    for i in sorted(seen_alive - alive_now) if t_now < m.duration else ():
-                        if i in self.expect_gone or (faults is not None and faults.stalled(i, t_now)):
+                    for i in sorted(seen_alive - alive_now) if t_now < timing.duration else ():
+                        if i in self.expect_gone or faults.stalled(i, t_now):
                             self.expect_gone.discard(i)
                             continue  # the mission's own fault, already reported when it was injected
                         self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is gone (its liveliness token was dropped)")
@@ -517,7 +515,7 @@ class Launcher:
                 if now > end_wall + max(2.0, 10 * period) or (self.children and not running and now > t0
                                                                 and not pending):
                     break
-                t_mission = max(0.0, min(m.duration, (now - t0) * start.speed))
+                t_mission = max(0.0, min(timing.duration, (now - t0) * start.speed))
                 bar.update(t_mission, _progress_info(status, latest, watcher, m.n_robots))
                 # Sleep until the next scheduled fault is due (mission time runs `speed` x faster).
                 due = [f.at for f in pending[:1]] + [c[0] for c in conts]
@@ -785,11 +783,7 @@ def _robots(ids: list[int]) -> str:
 def _usable_threshold(mission: MissionLike) -> float | None:
     """The usable ratio under which a link fails the run: the mission's ``network.min_usable_ratio``;
     by default 0.5, or no threshold when the mission injects network faults (set one to judge them)."""
-    value = getattr(mission, "min_usable_ratio", None)
-    if value is not None:
-        return float(value)
-    faults = getattr(mission, "network_faults", None)
-    return None if faults is not None and faults.enabled else 0.5
+    return mission.run_spec().usable_threshold()
 
 
 def id_ranges(ids: list[int]) -> str:

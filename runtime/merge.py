@@ -192,17 +192,16 @@ def merge(app: App, mission: MissionLike, run_dir: Path, events: list[dict[str, 
     """
     n = mission.n_robots
     streams = {i: RobotStream(paths) for i in range(n) if (paths := recordings(run_dir, i))}
-    T = mission.sample_time
-    n_ticks = int(math.floor(mission.duration / T + 1e-9)) + 1
+    spec = mission.run_spec()
+    T = spec.timing.sample_time
+    n_ticks = spec.timing.n_ticks
     channels = dict(app.channels(mission))
     channels.update({link_topic(i): LINK for i in range(n)})
     channels[EVENTS_TOPIC] = EVENTS
     channels[TOPOLOGY_TOPIC] = TOPOLOGY
     pending = sorted(events or [], key=lambda e: e["t"])
-    faults = getattr(mission, "robot_faults", None)
-    if faults is not None:
-        pending = [{"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()}
-                   for f in faults.faults if f.kind == "clock_offset"] + pending
+    pending = [{"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()}
+               for f in spec.robot_faults.faults if f.kind == "clock_offset"] + pending
     target = run_dir / "run.mcap"
     tmp = rundir.temporary_path(target)
     try:
@@ -256,25 +255,23 @@ class Schedule:
 
     def __init__(self, mission: MissionLike, n_ticks: int) -> None:
         self.mission = mission
+        self.spec = spec = mission.run_spec()
         self.n_ticks = n_ticks
-        self.T = mission.sample_time
-        self.faults = getattr(mission, "robot_faults", None)
-        self.proximity = mission.topology.needs_positions()
+        self.T = spec.timing.sample_time
+        self.faults = spec.robot_faults
+        self.proximity = spec.topology.needs_positions()
         times = np.arange(n_ticks) * self.T
         # up[i, k]: robot i is meant to tick (and publish) at tick k: not killed, not stalled.
         self.up = np.ones((mission.n_robots, n_ticks), dtype=bool)
         f = self.faults
-        for i in sorted({x.robot for x in f.faults}) if f is not None else ():
+        for i in sorted({x.robot for x in f.faults}):
             self.up[i] = [not (f.down(i, t) or f.stalled(i, t)) for t in times]
         # The graph index in force at each tick (a schedule, not positions).
-        self._graph = np.array([mission.topology.index_at(t) for t in times], dtype=int)
+        self._graph = np.array([spec.topology.index_at(t) for t in times], dtype=int)
 
     def restart_times(self, robot: int) -> list[float]:
         """Mission times at which the mission restarts ``robot``."""
-        f = self.faults
-        if f is None:
-            return []
-        return [x.at for x in f.timed() if x.kind == "restart" and x.robot == robot]
+        return [x.at for x in self.faults.timed() if x.kind == "restart" and x.robot == robot]
 
     def restart_ticks(self, robot: int) -> list[int]:
         """Ticks at which the mission restarts ``robot`` (the first tick not before it)."""
@@ -297,7 +294,7 @@ class Schedule:
             seen = receiver.in_force.get(j, set()) if receiver is not None else set()
             in_force = np.isin(np.arange(self.n_ticks), list(seen))
         else:
-            graphs = self.mission.topology.graphs
+            graphs = self.spec.topology.graphs
             edge = np.array([j in g.in_neighbours[i] for g in graphs], dtype=bool)
             in_force = edge[self._graph]
         return int(np.count_nonzero(both & in_force))
@@ -320,6 +317,8 @@ def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, Robo
                     n_ticks: int) -> dict[str, Any]:
     robots: dict[str, Any] = {}
     links: dict[str, Any] = {}
+    spec = mission.run_spec()
+    T = spec.timing.sample_time
     sched = Schedule(mission, n_ticks)
     sent_by = {i: int(s.last.get("sent", 0)) for i, s in streams.items()}
     for i in range(mission.n_robots):
@@ -337,8 +336,8 @@ def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, Robo
             first = min(after) if after else n_ticks
             catch_up += sum(1 for k in missed if r <= k < first)
             # The restarted process's real first tick, and how much mission time the restart took.
-            restarts.append({"scheduled_t": at, "first_tick_t": first * mission.sample_time if after else None,
-                             "delay_s": first * mission.sample_time - at if after else None})
+            restarts.append({"scheduled_t": at, "first_tick_t": first * T if after else None,
+                             "delay_s": first * T - at if after else None})
         last = st.last if st is not None else {}
         robots[str(i)] = {
             "ticks": st.ticks if st is not None else 0, "of": n_ticks, "due": len(due),
@@ -357,7 +356,7 @@ def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, Robo
         }
         accepted = last.get("accepted_per_sender", {})
         expected = last.get("expected_per_sender", {})
-        for j in sorted({j for g in mission.topology.graphs for j in g.in_neighbours[i]}
+        for j in sorted({j for g in spec.topology.graphs for j in g.in_neighbours[i]}
                         if not sched.proximity else (set(st.in_force) if st is not None else set())):
             got = int(accepted.get(str(j), 0)) + (st.accepted_before[str(j)] if st is not None else 0)
             exp = int(expected.get(str(j), 0))
@@ -384,7 +383,7 @@ def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, Robo
     return {
         "robots": robots,
         "links": links,
-        "network": network_summary(link_stats, getattr(mission, "network_faults", None), mission.duration),
+        "network": network_summary(link_stats, spec.network_faults, spec.timing.duration),
         "fleet": {
             "lateness_ms": {k: 1e3 * v for k, v in (_pct(all_late) or {}).items()} or None,
             "delivery_ratio_min": min(ratios) if ratios else None,

@@ -218,8 +218,8 @@ def estimate_run_bytes(n_robots: int, n_ticks: int, *, robot_recordings: bool = 
 
 
 def mission_ticks(mission: Any) -> int:
-    """Ticks of a mission (``duration`` and ``sample_time`` of a MissionLike), ticks 0..K."""
-    return int(math.floor(mission.duration / mission.sample_time + 1e-9)) + 1
+    """Ticks of a mission (a MissionLike), ticks 0..K."""
+    return int(mission.run_spec().timing.n_ticks)
 
 
 def check_free_space(run_dir: str | os.PathLike[str], mission: Any, *, robot_recordings: bool = False,

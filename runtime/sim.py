@@ -32,7 +32,6 @@ from runtime.merge import (
 )
 from runtime.progress import LazyProgress
 from runtime.recorder import Recorder, RecordingError
-from runtime.robotfaults import RobotFaults
 from runtime.transport.memory import MemoryBus
 from runtime.world import TruthBoard
 
@@ -62,7 +61,8 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     run_dir.mkdir(parents=True, exist_ok=True)
     rundir.write_mission(run_dir, mission.resolved())
     bus = MemoryBus()
-    faults: RobotFaults = getattr(mission, "robot_faults", None) or RobotFaults()
+    spec = mission.run_spec()
+    faults = spec.robot_faults
     n = mission.n_robots
     incs = incarnations(mission.seed, n)
     run = sim_run_id(mission.seed)
@@ -77,8 +77,8 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     restarts = [0] * n
     last_record: list[dict[str, Any] | None] = [None] * n
     finished: list[RobotHost] = []
-    T = mission.sample_time
-    n_ticks = int(np.floor(mission.duration / T + 1e-9)) + 1
+    T = spec.timing.sample_time
+    n_ticks = spec.timing.n_ticks
     tick_wall: list[float] = []
     channels = dict(app.channels(mission))
     channels.update({link_topic(i): LINK for i in range(n)})
@@ -95,7 +95,7 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     done: dict[int, int] = {}
     next_k = 0
     with Recorder(run_dir / "run.mcap", channels) as rec, \
-            LazyProgress(mission.duration, f"sim {mission.name}", enabled=progress) as bar:
+            LazyProgress(spec.timing.duration, f"sim {mission.name}", enabled=progress) as bar:
         rec.add_metadata("run", {"mode": "sim", "mission": mission.name, "fleet": mission.fleet,
                                  "seed": str(mission.seed)})
         for f in faults.faults:
@@ -164,11 +164,11 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
         "mission": mission.name,
         "ticks": n_ticks,
         "wall_time_s": wall,
-        "realtime_factor": mission.duration / wall if wall > 0 else None,
+        "realtime_factor": spec.timing.duration / wall if wall > 0 else None,
         "tick_wall_ms": {"mean": 1e3 * float(np.mean(tick_wall)), "max": 1e3 * float(np.max(tick_wall))},
         "robots": {str(h.robot_id): h.stats() for h in finished + live},
         "network": network_summary(merge_link_stats([h.stats().get("faults", {}) for h in finished + live]),
-                                   getattr(mission, "network_faults", None), mission.duration),
+                                   spec.network_faults, spec.timing.duration),
     }
     if summarize:
         summary.update(app.summarize(mission, run_dir))

@@ -1,0 +1,117 @@
+"""The run spec: everything the runtime itself needs to host a mission, typed and frozen.
+
+An application parses its mission file however it likes; the runtime never reads
+the application's fields. It reads one :class:`RunSpec`, which the mission hands
+over (``mission.run_spec()``, declared in :class:`runtime.app.MissionLike`):
+
+- :class:`Timing`: the sample time T [s], the duration [s] and the tick count,
+  computed once here (:func:`tick_count`) for every part of the runtime;
+- the topology schedule (:class:`runtime.topology.Schedule`);
+- :class:`Links`: how old an estimate may be and still be used, when a robot cut
+  off from every in-neighbour stops for safety, and when a run's links fail it;
+- network faults (:class:`runtime.faults.NetworkFaults`) and robot faults
+  (:class:`runtime.robotfaults.RobotFaults`);
+- whether the simulated physics needs every robot's true pose (``needs_truth``),
+  and whether the mission is allowed past the runtime's size limits (``allow_large``).
+
+Each default is written once, here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from runtime.faults import NetworkFaults
+from runtime.robotfaults import RobotFaults
+from runtime.topology import Schedule
+
+TICK_SLACK = 1e-9
+"""A duration that is a whole number of sample times up to rounding still gets its last tick."""
+
+DEFAULT_MAX_AGE_TICKS = 3
+"""``network.max_age`` by default: three sample times."""
+
+DEFAULT_MIN_USABLE_RATIO = 0.5
+"""``network.min_usable_ratio`` by default, for a mission without network faults."""
+
+
+def tick_count(duration: float, sample_time: float) -> int:
+    """Ticks at t_k = k T for k = 0 .. K-1 covering [0, duration]: K = floor(duration / T) + 1.
+
+    >>> tick_count(1.0, 0.3), tick_count(0.9, 0.3), tick_count(0.3, 0.3)
+    (4, 4, 2)
+    """
+    return int(math.floor(duration / sample_time + TICK_SLACK)) + 1
+
+
+def default_max_age(sample_time: float) -> float:
+    """``network.max_age`` [s] when the mission does not set it."""
+    return DEFAULT_MAX_AGE_TICKS * sample_time
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Mission time: ticks at t_k = k ``sample_time`` [s] for k = 0 .. ``n_ticks`` - 1."""
+
+    sample_time: float
+    duration: float
+    n_ticks: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not (self.sample_time > 0 and math.isfinite(self.sample_time)):
+            raise ValueError(f"sample_time must be a positive number of seconds, got {self.sample_time!r}")
+        if not (self.duration >= self.sample_time and math.isfinite(self.duration)):
+            raise ValueError(f"duration must be at least one sample_time, got {self.duration!r}")
+        object.__setattr__(self, "n_ticks", tick_count(self.duration, self.sample_time))
+
+    def time_of(self, k: int) -> float:
+        """Mission time of tick k [s]."""
+        return k * self.sample_time
+
+    def tick_of(self, t: float) -> int:
+        """The tick whose time is t (t = k T up to rounding)."""
+        return round(t / self.sample_time)
+
+
+@dataclass(frozen=True)
+class Links:
+    """How the runtime treats the estimates arriving on a robot's in-links."""
+
+    max_age: float
+    """An estimate older than this [s] is not used (``network.max_age``)."""
+    link_timeout: float | None = None
+    """Cut off from every in-neighbour for longer than this [s]: the robot's actuators are
+    disabled until a fresh estimate arrives (None: never)."""
+    min_usable_ratio: float | None = None
+    """A link usable on fewer than this fraction of its due ticks fails the run (None: the default
+    rule of :meth:`RunSpec.usable_threshold`)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What the runtime needs from a mission to run it (``fleet sim`` and ``fleet run`` alike)."""
+
+    timing: Timing
+    topology: Schedule
+    links: Links
+    network_faults: NetworkFaults = field(default_factory=NetworkFaults)
+    robot_faults: RobotFaults = field(default_factory=RobotFaults)
+    needs_truth: bool = False
+    """The app's simulated sensors see the other robots: share true poses (a proximity topology
+    needs them too, whatever this says: see :attr:`shares_truth`)."""
+    allow_large: bool = False
+    """The mission may exceed the runtime's size limits (e.g. robot processes on one host)."""
+
+    @property
+    def shares_truth(self) -> bool:
+        """Do the hosts share every robot's true pose (proximity links, or the app's sensors)?"""
+        return self.needs_truth or self.topology.needs_positions()
+
+    def usable_threshold(self) -> float | None:
+        """The usable ratio under which a link fails the run: ``links.min_usable_ratio``; by default
+        :data:`DEFAULT_MIN_USABLE_RATIO`, or no threshold when the mission injects network faults
+        (set one to judge them)."""
+        if self.links.min_usable_ratio is not None:
+            return float(self.links.min_usable_ratio)
+        return None if self.network_faults.enabled else DEFAULT_MIN_USABLE_RATIO
