@@ -21,8 +21,8 @@ from robots import formation
 from robots.mission import Mission
 from robots.plants import spec
 from robots.plants.world import World
-from runtime.app import TickOutput
-from runtime.plant import Plant
+from runtime.app import SEES_OTHERS, TRUTH, TickInput, TickOutput
+from runtime.plant import TELEMETRY, Plant
 
 
 def make_plant(mission: Mission, robot_id: int, resume: Mapping[str, Any] | None = None,
@@ -47,6 +47,8 @@ def initial_estimate(mission: Mission, robot_id: int, x_i: np.ndarray) -> np.nda
 class FormationRobot:
     """Robot ``robot_id`` of ``mission``, driving ``plant``."""
 
+    capabilities = frozenset({TRUTH, SEES_OTHERS})
+
     def __init__(self, mission: Mission, robot_id: int, plant: Plant | None = None,
                  resume: Mapping[str, Any] | None = None) -> None:
         if not 0 <= robot_id < mission.n_robots:
@@ -62,7 +64,7 @@ class FormationRobot:
         self.xh = initial_estimate(mission, robot_id, self.plant.measure())
         self._last_u = np.zeros(mission.dims)
         self._last_applied = np.zeros(mission.dims)
-        self.actuators_enabled = True  # False while the robot is physically blocked
+        self._telemetry = TELEMETRY in self.plant.capabilities
         self._k = 0
 
     def reset_estimate(self) -> None:
@@ -78,9 +80,10 @@ class FormationRobot:
             return
         self.world.update_all(self._truth.positions, self._truth.headings, self.robot_id)
 
-    def tick(self, t: float, neighbours: Mapping[int, np.ndarray]) -> TickOutput:
+    def tick(self, inp: TickInput) -> TickOutput:
         m = self.mission
         i = self.robot_id
+        t, neighbours, enabled = inp.t, inp.neighbours, inp.actuators_enabled
         self._sync_world()
         x_i = self.plant.measure()
         ref = m.reference.sample(t)
@@ -97,13 +100,12 @@ class FormationRobot:
             "u": u,
             "estimate": self.xh,  # the estimate used at t (before this tick's update)
             "neighbours": sorted(neighbours),
-            **({} if self.actuators_enabled else {"blocked": True}),  # blocked, or stopped for safety
-            "u_applied": (applied := u if self.actuators_enabled else np.zeros_like(u)),  # what the actuators got
+            **({} if enabled else {"blocked": True}),  # blocked, or stopped for safety
+            "u_applied": (applied := u if enabled else np.zeros_like(u)),  # what the actuators got
         }
-        telemetry = getattr(self.plant, "telemetry", None)
-        if telemetry is not None:
+        if self._telemetry:
             # Where the robot really is, where it believes it is, and (now and then) what it sees.
-            record["plant"] = telemetry(scan_every=3 if self._k % SCAN_RECORD_TICKS == 0 else 0)
+            record["plant"] = self.plant.telemetry(scan_every=3 if self._k % SCAN_RECORD_TICKS == 0 else 0)
         self._k += 1
         self.plant.apply(applied, m.sample_time)
         self._last_u = u
@@ -124,9 +126,8 @@ class FormationRobot:
             "heading": truth.get("heading"), "u": self._last_u, "u_applied": self._last_applied, "estimate": self.xh,
             "neighbours": [], "stalled": True,
         }
-        telemetry = getattr(self.plant, "telemetry", None)
-        if telemetry is not None:  # the same fields as a tick's record: the plant keeps moving
-            record["plant"] = telemetry()
+        if self._telemetry:  # the same fields as a tick's record: the plant keeps moving
+            record["plant"] = self.plant.telemetry()
         self._sync_world()
         self.plant.apply(self._last_applied, dt)  # the actuators keep what they last got
         return record

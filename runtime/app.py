@@ -42,6 +42,31 @@ class MissionLike(Protocol):
         ...
 
 
+TRUTH = "truth"
+"""Capability: ``program.truth() -> {"position": (dims,) [m], "heading": float [rad] | None}``,
+the robot's true pose now (a simulated body). The host shares it with the others' physics
+(proximity links, simulated sensors) after every tick."""
+SEES_OTHERS = "attach_truth"
+"""Capability: ``program.attach_truth(board)``: the program's simulated sensors read the other
+robots' true poses from ``board`` (a :class:`runtime.world.TruthBoard` the host keeps current)."""
+PROGRAM_CAPABILITIES = frozenset({TRUTH, SEES_OTHERS})
+"""Every capability a robot program may declare."""
+
+
+@dataclass(frozen=True)
+class TickInput:
+    """What a robot program is given at one tick (the same under ``fleet sim`` and ``fleet run``)."""
+
+    t: float
+    """The robot's mission time of this tick, t_k = k T [s]."""
+    neighbours: Mapping[int, np.ndarray]
+    """Sender id -> that in-neighbour's latest fresh payload (shape ``mission.payload_shape``);
+    only the in-neighbours in force at t whose payload is at most ``max_age`` old."""
+    actuators_enabled: bool = True
+    """False while the robot's commands must not move it: physically blocked (a ``block``
+    fault), or stopped for safety (no fresh estimate for longer than ``link_timeout``)."""
+
+
 @dataclass
 class TickOutput:
     """What a robot program returns from one tick."""
@@ -53,12 +78,18 @@ class TickOutput:
 
 
 class RobotProgram(Protocol):
-    """One robot's per-tick step; the same object runs under ``fleet sim`` and ``fleet run``."""
+    """One robot's per-tick step; the same object runs under ``fleet sim`` and ``fleet run``.
+
+    ``capabilities`` declares which optional methods the program has (a subset of
+    :data:`PROGRAM_CAPABILITIES`); the host calls only those, and
+    :func:`runtime.check.check_program` checks that each one declared is there and works.
+    """
 
     robot_id: int
+    capabilities: frozenset[str]
 
-    def tick(self, t: float, neighbours: Mapping[int, np.ndarray]) -> TickOutput:
-        """Advance one sample time. ``neighbours`` maps sender id to its latest fresh payload."""
+    def tick(self, inp: TickInput) -> TickOutput:
+        """Advance one sample time from ``inp`` (its time, fresh neighbour payloads, actuators)."""
         ...
 
     def hold(self, t: float, dt: float) -> dict[str, Any]:
@@ -68,6 +99,18 @@ class RobotProgram(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+class HasTruth(Protocol):
+    """A program that declares :data:`TRUTH`."""
+
+    def truth(self) -> dict[str, Any]: ...
+
+
+class SeesOthers(Protocol):
+    """A program that declares :data:`SEES_OTHERS`."""
+
+    def attach_truth(self, board: Any) -> None: ...
 
 
 @dataclass

@@ -9,10 +9,19 @@ back to back at each deadline.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from runtime import envelope
-from runtime.app import MissionLike, RobotProgram, TickOutput
+from runtime.app import (
+    SEES_OTHERS,
+    TRUTH,
+    HasTruth,
+    MissionLike,
+    RobotProgram,
+    SeesOthers,
+    TickInput,
+    TickOutput,
+)
 from runtime.faults import FaultyTransport, est_sender
 from runtime.inbox import Inbox, max_age_ticks
 from runtime.keys import est_key, truth_key
@@ -82,14 +91,12 @@ class RobotHost:
             self.truth = TruthBoard(mission.n_robots, mission.payload_shape[-1])
             self._truth_subs = {j: transport.subscribe(truth_key(mission.fleet, j))
                                 for j in range(mission.n_robots) if j != self.robot_id}
-        attach = getattr(program, "attach_truth", None)
-        if attach is not None and self.truth is not None:
-            attach(self.truth)
-        declare = getattr(transport, "declare", None)
-        if declare is not None:
-            declare(self.key)
-            if self._truth_subs:
-                declare(truth_key(mission.fleet, self.robot_id))
+        self._shares_pose = TRUTH in program.capabilities
+        if SEES_OTHERS in program.capabilities and self.truth is not None:
+            cast(SeesOthers, program).attach_truth(self.truth)
+        transport.declare(self.key)
+        if self._truth_subs:
+            transport.declare(truth_key(mission.fleet, self.robot_id))
         self.seq = 0
         self.sent = 0
         self.last_ages: dict[int, float] = {}
@@ -117,11 +124,10 @@ class RobotHost:
         # Cut off from every in-neighbour for too long: stop the robot rather than drive on
         # stale estimates, until a fresh estimate arrives again.
         self.safe_stop = bool(timeout is not None and senders and t - self._last_link_t > timeout)
-        if hasattr(self.program, "actuators_enabled"):
-            # A blocked robot: its process runs, its commands do not move it.
-            blocked = self.spec.robot_faults.blocked(self.robot_id, t)
-            self.program.actuators_enabled = not (blocked or self.safe_stop)
-        out = self.program.tick(t, {j: env.data for j, env in fresh.items()})
+        # A blocked robot: its process runs, its commands do not move it.
+        blocked = self.spec.robot_faults.blocked(self.robot_id, t)
+        out = self.program.tick(TickInput(t, {j: env.data for j, env in fresh.items()},
+                                          actuators_enabled=not (blocked or self.safe_stop)))
         self.share_truth(t + T)
         return out
 
@@ -148,12 +154,9 @@ class RobotHost:
 
     def share_truth(self, t: float) -> None:
         """After a tick: make the robot's true pose (now at t) known to the others' physics."""
-        if self.truth is None:
+        if self.truth is None or not self._shares_pose:
             return
-        get = getattr(self.program, "truth", None)
-        if get is None:
-            return
-        pose = get()
+        pose = cast(HasTruth, self.program).truth()
         self.truth.set(self.robot_id, t, pose["position"], pose.get("heading"))
         if self._truth_subs:
             self.transport.publish(truth_key(self.mission.fleet, self.robot_id),

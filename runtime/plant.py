@@ -13,9 +13,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
+TELEMETRY = "telemetry"
+"""A plant's optional capability: ``plant.telemetry(scan_every=0) -> dict``, its own JSON-able
+telemetry for the robot's record (``scan_every`` > 0: with a scan decimated by that much)."""
+
 
 class Plant(Protocol):
     dims: int
+    capabilities: frozenset[str]
+    """Optional methods the plant has: ``"telemetry"`` (:data:`runtime.app.TELEMETRY`) or none."""
 
     def measure(self) -> np.ndarray:
         """The robot's measured position (dims,) [m], as its localization reports it."""
@@ -42,6 +48,13 @@ def check_plant(plant: Plant, dt: float = 0.1) -> list[str]:
     dims = getattr(plant, "dims", None)
     if dims not in (2, 3):
         return [f"plant.dims must be 2 or 3, got {dims!r}"]
+    caps = getattr(plant, "capabilities", None)
+    if not isinstance(caps, frozenset) or not caps <= {TELEMETRY}:
+        problems.append(f"plant.capabilities must be a frozenset of 'telemetry' or nothing, got {caps!r}")
+    elif TELEMETRY in caps:
+        tel = plant.telemetry()  # type: ignore[attr-defined]
+        if not isinstance(tel, dict):
+            problems.append(f"plant.telemetry() must return a dict, got {type(tel).__name__}")
     m = np.asarray(plant.measure())
     if m.shape != (dims,) or not np.isfinite(m).all():
         problems.append(f"measure() must return {dims} finite floats, got shape {m.shape}")

@@ -34,6 +34,7 @@ from robots.agent import FormationRobot  # noqa: E402
 from robots.app import FormationApp  # noqa: E402
 from robots.mission import parse  # noqa: E402
 from runtime import envelope  # noqa: E402
+from runtime.app import TickInput  # noqa: E402
 from runtime.host import RobotHost  # noqa: E402
 from runtime.sim import simulate  # noqa: E402
 from runtime.transport.memory import MemoryBus  # noqa: E402
@@ -78,7 +79,7 @@ def bench_ticks(sizes: Sequence[int], repeat: int) -> list[tuple]:
 
             def step(robot=robot, nbrs=nbrs, t=t) -> None:
                 t[0] += 0.3
-                robot.tick(t[0], nbrs)
+                robot.tick(TickInput(t[0], nbrs))
 
             tick = _per_call(step, max(1, 2000 // n), repeat)
             # The host decodes what its two in-neighbours sent; the messages are encoded once

@@ -17,6 +17,8 @@ class SingleIntegrator:
     the others can only learn of it through communication).
     """
 
+    capabilities: frozenset[str] = frozenset()
+
     def __init__(self, position: np.ndarray, *, noise: float = 0.0, velocity_noise: float = 0.0,
                  rng: np.random.Generator | None = None) -> None:
         self.position = np.array(position, dtype=float)

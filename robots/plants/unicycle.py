@@ -67,6 +67,7 @@ from robots.plants import avoidance as av
 from robots.plants import laser as lz
 from robots.plants import localization as loc
 from robots.plants.world import World
+from runtime.plant import TELEMETRY
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,7 @@ class Unicycle:
     """
 
     dims = 2
+    capabilities = frozenset({TELEMETRY})
 
     def __init__(self, pose: np.ndarray, *, robot_id: int = 0, world: World | None = None,
                  believed_map: Arena | None = None, robot: KheperaIII = KheperaIII(),
