@@ -38,9 +38,10 @@ import numpy as np
 
 from runtime import envelope, keys, missionfile, rundir
 from runtime.app import App, MissionLike, TickOutput
+from runtime.clock import Clock, WallClock
 from runtime.envelope import Reject
 from runtime.errors import FleetError, TransportError
-from runtime.host import RobotHost, resume_state
+from runtime.host import RobotHost, TickEvent, resume_state
 from runtime.recorder import Recorder
 
 log = logging.getLogger("fleet.agent")
@@ -201,7 +202,6 @@ class LatenessHistogram:
 @dataclass
 class TickStats:
     lateness: LatenessHistogram = field(default_factory=LatenessHistogram)
-    missed: int = 0  # ticks that ran more than one period after their deadline
 
 
 def tick_record(k: int, t: float, lateness: float, host: RobotHost, out: TickOutput) -> dict[str, Any]:
@@ -260,7 +260,12 @@ class ParentPipe:
 
 
 class Agent:
-    """One robot process. ``async with Agent(cfg) as a: await a.run()``."""
+    """One robot process. ``async with Agent(cfg) as a: await a.run()``.
+
+    :meth:`in_process` builds one on a given transport and clock instead of a Zenoh session and
+    the wall clock: several real agents then run in one process, deterministically on a
+    :class:`runtime.clock.LockstepClock` (tests/runtime/test_host_loop.py).
+    """
 
     def __init__(self, cfg: AgentConfig) -> None:
         self.cfg = cfg
@@ -292,6 +297,18 @@ class Agent:
         self._launcher_watch: Any = None
         self._launcher_seen: float | None = None  # monotonic time the launcher's token was last seen
         self._pipe: ParentPipe | None = None
+        self._clock: Clock | None = None  # the robot loop's clock (None: the wall clock, made at the start)
+        self._owns_transport = True
+
+    @classmethod
+    def in_process(cls, cfg: AgentConfig, transport: Any, clock: Clock) -> Agent:
+        """An agent on ``transport`` and ``clock``, wired as a robot process wires itself on Zenoh
+        (no session, liveliness, clock measurement or launcher pipe); the transport stays open."""
+        agent = cls(cfg)
+        agent._transport, agent._owns_transport, agent._clock = transport, False, clock
+        agent._subscribe_control()
+        agent._make_robot()
+        return agent
 
     def _check_id(self) -> None:
         if not 0 <= self.cfg.robot_id < self.mission.n_robots:
@@ -303,6 +320,8 @@ class Agent:
         from runtime import zenohcfg
         from runtime.transport.zenoh import ZenohTransport, open_session
 
+        if self._transport is not None:  # wired in-process already
+            return self
         if self.cfg.supervised:  # from the start: a launcher that dies during set-up is noticed too
             self._pipe = ParentPipe(asyncio.get_running_loop(), lambda: self.launcher_gone("its pipe closed"))
 
@@ -352,10 +371,25 @@ class Agent:
                      self.robot_id, 1e3 * self.clock.offset_s, 1e3 * self.clock.rtt_s, self.clock.rounds)
         fleet = self.mission.fleet
         # Subscribed before the standby wait: the start repeated meanwhile is there at once.
-        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"))
-        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"))
+        self._subscribe_control()
         if self.cfg.standby:
             await self._await_go()
+        self._make_robot()
+        if not self.cfg.supervised:  # followed for --launcher-timeout, and while serving the recording
+            from runtime.transport.zenoh import AliveWatcher
+
+            self._launcher_watch = AliveWatcher(session, keys.launcher_key(fleet).rsplit("/", 1)[0])
+        # Liveliness last: once the launcher sees us, every subscription is in place.
+        self._token = declare_alive(session, keys.alive_key(fleet, self.robot_id))
+        log.info("robot %d alive (incarnation %x)", self.robot_id, self.incarnation)
+
+    def _subscribe_control(self) -> None:
+        fleet = self.mission.fleet
+        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"))
+        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"))
+
+    def _make_robot(self) -> None:
+        """The robot's program on its host, and its recording."""
         resume = self._resume_state() if self.cfg.restart else None
         program = self.app.robot(self.mission, self.robot_id, resume=resume)
         self.host = RobotHost(self.mission, program, self._transport, self.incarnation, key=self.cfg.fleet_key)
@@ -365,14 +399,7 @@ class Agent:
             self._recorder = Recorder(rec_dir / self._file_name("mcap"))
             self._recorder.ensure_channel(AGENT_TICK, {"title": "agent tick", "type": "object"})
             self._recorder.add_metadata("agent", {"robot": str(self.robot_id), "incarnation": str(self.incarnation),
-                                                  "mission": self.mission.name, "fleet": fleet})
-        if not self.cfg.supervised:  # followed for --launcher-timeout, and while serving the recording
-            from runtime.transport.zenoh import AliveWatcher
-
-            self._launcher_watch = AliveWatcher(session, keys.launcher_key(fleet).rsplit("/", 1)[0])
-        # Liveliness last: once the launcher sees us, every subscription is in place.
-        self._token = declare_alive(session, keys.alive_key(fleet, self.robot_id))
-        log.info("robot %d alive (incarnation %x)", self.robot_id, self.incarnation)
+                                                  "mission": self.mission.name, "fleet": self.mission.fleet})
 
     async def _await_go(self) -> None:
         """Standby: block until the launcher writes ``go`` on our standard input (EOF: it is gone)."""
@@ -396,7 +423,7 @@ class Agent:
         if self._should_serve():
             await self._serve_recordings()
         transport, self._transport = self._transport, None
-        if transport is not None:
+        if transport is not None and self._owns_transport:
             token = self._token
 
             def undeclare_and_close() -> bool:
@@ -513,7 +540,10 @@ class Agent:
         self.stop.set()
 
     def _launcher_now_ns(self) -> int:
-        """Our wall clock read as the launcher's (corrected by the measured offset, if any)."""
+        """Our wall clock read as the launcher's (corrected by the measured offset, if any); an
+        in-process agent's clock is the launcher's."""
+        if self._clock is not None and self._owns_transport is False:
+            return int(self._clock.now() * 1e9)
         return time.time_ns() + (int(self.clock.offset_s * 1e9) if self.clock is not None else 0)
 
     def _control_rejected(self, what: str, rej: Reject) -> None:
@@ -552,9 +582,10 @@ class Agent:
             self._launcher_seen = now
         return None if self._launcher_seen is None else now - self._launcher_seen
 
-    async def _wait_start(self) -> StartMessage | None:
-        deadline = time.monotonic() + self.cfg.start_timeout
-        while time.monotonic() < deadline and not self._stop_requested():
+    async def _wait_start(self, clock: Clock | None = None) -> StartMessage | None:
+        clock = clock or self._clock or WallClock()
+        deadline = clock.now() + self.cfg.start_timeout
+        while clock.now() < deadline and not self._stop_requested():
             for payload in self._start_sub.drain():
                 try:
                     msg = accept_start(payload, self.mission.fleet, self.cfg.fleet_key, self.run_id,
@@ -565,7 +596,7 @@ class Agent:
                 self.run_id = msg.run
                 self.host.bind_run(msg.run)
                 return msg
-            await asyncio.sleep(0.02)
+            await clock.sleep_until(clock.now() + 0.02)
         if self.stop.is_set():
             return None
         raise TransportError(f"robot {self.robot_id}: no start message on "
@@ -579,73 +610,50 @@ class Agent:
 
     async def _ticks(self) -> None:
         m = self.mission
-        start = await self._wait_start()
+        if self._clock is None:  # deadlines read on the launcher's clock, if we measured it and were told to
+            sync = self.cfg.sync_clock and self.clock is not None
+            self._clock = WallClock(self.clock.offset_s if sync else 0.0)
+        clock = self._clock
+        start = await self._wait_start(clock)
         if start is None:
             return
         self.start = start
         spec = m.run_spec()
-        T = spec.timing.sample_time
-        period = T / start.speed
-        self._status_every = max(1, round(STATUS_PERIOD_S / period))
+        period = spec.timing.sample_time / start.speed
         n_ticks = spec.timing.n_ticks
-        # Deadlines on the monotonic clock, anchored once to the wall clock of the start.
-        loop = asyncio.get_running_loop()
-        now_ns = time.time_ns()
-        if self.cfg.sync_clock and self.clock is not None:  # read our clock as the launcher's
-            now_ns += int(self.clock.offset_s * 1e9)
-        anchor = loop.time() + (start.t0_unix_ns - now_ns) * 1e-9
-        anchor += start.stagger * period * self.robot_id / m.n_robots
-        offset = spec.robot_faults.clock_offset(self.robot_id)
-        anchor -= offset / start.speed  # a clock ahead by `offset` ticks that much earlier
-        k = max(0, math.ceil((loop.time() - anchor) / period - 1e-9))  # a late joiner starts now
+        self._status_every = max(1, round(STATUS_PERIOD_S / period))
+        anchor = start.t0_unix_ns * 1e-9 + start.stagger * period * self.robot_id / m.n_robots
+        anchor -= spec.robot_faults.clock_offset(self.robot_id) / start.speed  # a clock ahead ticks that much earlier
+        k = max(0, math.ceil((clock.now() - anchor) / period - 1e-9))  # a late joiner starts now
         if k:
             log.info("robot %d: joining at tick %d", self.robot_id, k)
         log.info("robot %d: %d ticks of %.4g s wall from tick %d", self.robot_id, n_ticks, period, k)
-        while k < n_ticks and not self._stop_requested():
-            deadline = anchor + k * period
-            delay = deadline - loop.time()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            late = loop.time() - deadline
-            if late > period:
-                # Overslept (stalled or overloaded): the ticks that were due meanwhile made no
-                # decision and sent nothing, while the robot kept executing its last command.
-                skipped = min(int(late // period), n_ticks - k)
-                for j in range(k, k + skipped):
-                    self._record_held(j, j * T)
-                self.stats.missed += skipped
-                k += skipped
-                if k >= n_ticks:
-                    break
-                late -= skipped * period
-            t = k * T
-            w0 = time.perf_counter()
-            out = self.host.step(t)
-            self.host.publish(t + T, out, sent=t)
-            w1 = time.perf_counter()
-            self.stats.lateness.add(late)
-            self.missing_total += len(self.host.last_missing)
-            if k % self._status_every == 0:
-                self._publish_status(k, t, late)
-                self._note_hub(t)
-            if self._recorder is not None:
-                rec = tick_record(k, t, late, self.host, out)
-                rec["work"] = [w1 - w0, time.perf_counter() - w1]  # [step+publish, status+record] of this tick
-                self._recorder.write(AGENT_TICK, t, rec)
-                self._recorder.flush()  # a killed agent keeps every tick up to this one
-                if self._recorder.error is not None and self.recording_error is None:
-                    self.recording_error = self._recorder.error  # once; the robot goes on regardless
-                    log.error("robot %d: recording failed at t = %.4g s: %s; the robot goes on, "
-                              "unrecorded", self.robot_id, t, self.recording_error)
-            self.ticks_done += 1
-            k += 1
+        await self.host.loop(clock, anchor=anchor, period=period, first=k, end=n_ticks, on_tick=self._on_tick,
+                             should_stop=self._stop_requested)
         log.info("robot %d: done after %d ticks", self.robot_id, self.ticks_done)
 
-    def _record_held(self, k: int, t: float) -> None:
-        out = self.host.hold(t)
+    def _on_tick(self, ev: TickEvent) -> None:
+        """Count, report and record one tick of the robot loop (a held one: it overslept)."""
         self.ticks_done += 1
+        if ev.held:
+            if self._recorder is not None:
+                self._recorder.write(AGENT_TICK, ev.t, tick_record(ev.k, ev.t, float("nan"), self.host, ev.out))
+            return
+        w1 = time.perf_counter()
+        self.stats.lateness.add(ev.lateness)
+        self.missing_total += len(self.host.last_missing)
+        if ev.k % self._status_every == 0:
+            self._publish_status(ev.k, ev.t, ev.lateness)
+            self._note_hub(ev.t)
         if self._recorder is not None:
-            self._recorder.write(AGENT_TICK, t, tick_record(k, t, float("nan"), self.host, out))
+            rec = tick_record(ev.k, ev.t, ev.lateness, self.host, ev.out)
+            rec["work"] = [ev.work_s, time.perf_counter() - w1]  # [step+publish, status+record] of this tick
+            self._recorder.write(AGENT_TICK, ev.t, rec)
+            self._recorder.flush()  # a killed agent keeps every tick up to this one
+            if self._recorder.error is not None and self.recording_error is None:
+                self.recording_error = self._recorder.error  # once; the robot goes on regardless
+                log.error("robot %d: recording failed at t = %.4g s: %s; the robot goes on, "
+                          "unrecorded", self.robot_id, ev.t, self.recording_error)
 
     def _note_hub(self, t: float) -> None:
         """Say in the log when this robot loses its router and when it has it again."""
@@ -674,7 +682,7 @@ class Agent:
         lat = self.stats.lateness
         stats = {
             "robot": self.robot_id, "incarnation": self.incarnation, "run": self.run_id, "ticks": self.ticks_done,
-            "deadline_misses": self.stats.missed,
+            "deadline_misses": self.host.missed if hasattr(self, "host") else 0,
             "clock_offset": (None if self.clock is None else
                              {"offset_s": self.clock.offset_s, "rtt_s": self.clock.rtt_s,
                               "rounds": self.clock.rounds, "applied": self.cfg.sync_clock}),

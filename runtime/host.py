@@ -1,13 +1,18 @@
-"""Hosting one robot program on a transport: the part of a tick that is not the robot's.
+"""Hosting one robot program on a transport and a clock: the part of a tick that is not the robot's.
 
-Both hosts use :class:`RobotHost`: the lockstep simulator calls :meth:`step` for
-every robot and then :meth:`publish` for every robot (so that at tick k every
-robot sees its neighbours' tick k-1 messages), and the agent process calls them
-back to back at each deadline.
+``RobotHost(mission, program, transport, ...)`` and its loop :meth:`RobotHost.loop` on a
+:class:`runtime.clock.Clock` are the one robot loop of both hosts: ``fleet sim`` runs every
+robot's loop on one :class:`runtime.clock.LockstepClock` and one in-memory bus, a ``fleet
+run`` agent runs its robot's loop on a :class:`runtime.clock.WallClock` and Zenoh. Each tick
+the host takes in what arrived, picks the fresh in-neighbour payloads in force, hands them
+to the program (:class:`runtime.app.TickInput`) and publishes what it returns.
 """
 
 from __future__ import annotations
 
+import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -22,6 +27,7 @@ from runtime.app import (
     TickInput,
     TickOutput,
 )
+from runtime.clock import Clock
 from runtime.faults import FaultyTransport, est_sender
 from runtime.inbox import Inbox, max_age_ticks
 from runtime.keys import est_key, truth_key
@@ -49,12 +55,20 @@ def needs_truth(mission: MissionLike) -> bool:
     return mission.run_spec().shares_truth
 
 
-@dataclass
-class LinkUse:
-    """What one tick used from one in-neighbour."""
+@dataclass(frozen=True)
+class TickEvent:
+    """One tick the loop went through, handed to its host's ``on_tick``."""
 
-    sender: int
-    age: float
+    k: int
+    t: float
+    """The robot's mission time of tick k [s]."""
+    lateness: float
+    """How late the tick woke [s]; NaN for a tick that passed while the loop overslept."""
+    out: TickOutput
+    held: bool
+    """No decision was made: the process was stalled (or overslept); the last command was held."""
+    work_s: float = 0.0
+    """Wall time the step and publish took [s]."""
 
 
 class RobotHost:
@@ -99,10 +113,50 @@ class RobotHost:
             transport.declare(truth_key(mission.fleet, self.robot_id))
         self.seq = 0
         self.sent = 0
+        self.missed = 0  # ticks passed while the loop overslept (held, not stepped)
         self.last_ages: dict[int, float] = {}
         self._last_link_t: float | None = None
         self.safe_stop = False
         self.last_missing: list[int] = []
+
+    async def loop(self, clock: Clock, *, anchor: float, period: float, first: int, end: int,
+                  on_tick: Callable[[TickEvent], None], stalled: Callable[[float], bool] | None = None,
+                  should_stop: Callable[[], bool] | None = None) -> int:
+        """Tick k = ``first`` .. ``end`` - 1, tick k due at clock time ``anchor + k * period``.
+
+        Each tick: wait for its deadline; if the loop woke more than a period late (the process
+        was stopped or starved), the ticks due meanwhile are held (:meth:`hold`: no decision, no
+        message, the last command kept); if ``stalled(deadline)`` (a simulated stall) the tick is
+        held; else the host steps the program and publishes. ``on_tick`` gets every tick gone
+        through, in order. ``should_stop()`` is asked before each wait. Returns the next tick.
+        """
+        T = self.T
+        k = first
+        while k < end and not (should_stop is not None and should_stop()):
+            deadline = anchor + k * period
+            await clock.sleep_until(deadline)
+            late = clock.now() - deadline
+            if late > period:
+                # Overslept (stalled or overloaded): the ticks that were due meanwhile made no
+                # decision and sent nothing, while the robot kept executing its last command.
+                skipped = min(int(late // period), end - k)
+                for j in range(k, k + skipped):
+                    on_tick(TickEvent(j, j * T, math.nan, self.hold(j * T), held=True))
+                self.missed += skipped
+                k += skipped
+                if k >= end:
+                    break
+                late -= skipped * period
+            t = k * T
+            if stalled is not None and stalled(deadline):
+                on_tick(TickEvent(k, t, late, self.hold(t), held=True))
+            else:
+                w0 = time.perf_counter()
+                out = self.step(t)
+                self.publish(t + T, out, sent=t)
+                on_tick(TickEvent(k, t, late, out, held=False, work_s=time.perf_counter() - w0))
+            k += 1
+        return k
 
     def step(self, t: float) -> TickOutput:
         """Take in what arrived, pick the fresh in-neighbour estimates in force at t, tick."""

@@ -8,7 +8,7 @@ repeatable. Writes the run directory of DESIGN.md section 7.
 
 from __future__ import annotations
 
-import heapq
+import asyncio
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,8 +18,9 @@ import numpy as np
 
 from runtime import rundir
 from runtime.app import App, MissionLike, TickOutput
+from runtime.clock import LockstepClock
 from runtime.faults import merge_link_stats, network_summary
-from runtime.host import RobotHost, needs_truth, resume_state
+from runtime.host import RobotHost, TickEvent, resume_state
 from runtime.merge import (
     EVENTS,
     EVENTS_TOPIC,
@@ -55,119 +56,156 @@ def sim_run_id(seed: int) -> int:
     return int(np.random.default_rng([seed, 515151]).integers(1, 2**63))
 
 
+class _Fleet:
+    """The whole fleet of one simulation: every robot's loop on one lockstep clock and one bus.
+
+    Ticks are events in true mission time: robot i's tick k (its clock reads k T) happens at
+    k T - offset_i. Each robot publishes as soon as it has ticked; a receiver uses the newest
+    estimate not stamped after its own tick time, so with no offsets this is exactly the
+    synchronous scheme (every robot at tick k uses its neighbours' estimates for t_k). Once
+    every robot has been through tick k, the app observes it.
+    """
+
+    def __init__(self, app: App, mission: MissionLike, rec: Recorder, bar: LazyProgress) -> None:
+        self.app, self.mission, self.rec, self.bar = app, mission, rec, bar
+        self.spec = spec = mission.run_spec()
+        self.n = n = mission.n_robots
+        self.T = spec.timing.sample_time
+        self.n_ticks = spec.timing.n_ticks
+        self.faults = spec.robot_faults
+        self.bus = MemoryBus()
+        self.clock = LockstepClock()
+        self.run_id = sim_run_id(mission.seed)
+        self.truth = TruthBoard(n, mission.payload_shape[-1]) if spec.shares_truth else None
+        self.hosts: list[RobotHost | None] = [self._host(i, None, incarnations(mission.seed, n)[i]) for i in range(n)]
+        if self.truth is not None:  # every pose is known before the first tick
+            for h in self.hosts:
+                assert h is not None
+                h.share_truth(0.0)
+        self.finished: list[RobotHost] = []
+        self.last_record: list[dict[str, Any] | None] = [None] * n
+        self.pending: dict[int, list[TickOutput | None]] = {}
+        self.links_k: dict[int, list[dict[str, Any] | None]] = {}
+        self.done: dict[int, int] = {}
+        self.next_k = 0
+        self.tick_wall: list[float] = []
+        self._t0 = time.perf_counter()
+
+    def _host(self, i: int, resume: dict[str, Any] | None, incarnation: int) -> RobotHost:
+        return RobotHost(self.mission, self.app.robot(self.mission, i, resume=resume), self.bus, incarnation,
+                         self.truth, run=self.run_id)
+
+    async def run(self) -> None:
+        for _ in range(self.n):
+            self.clock.join()
+        async with asyncio.TaskGroup() as tg:
+            for i in range(self.n):
+                tg.create_task(self.clock.participant(self._robot(i)))
+
+    async def _robot(self, i: int) -> None:
+        """Robot i's processes in turn: each runs the robot loop until the schedule kills it."""
+        T, faults, clock = self.T, self.faults, self.clock.view(i)
+        offset = faults.clock_offset(i)
+        restarts, k = 0, 0
+        while k < self.n_ticks:
+            end = k
+            while end < self.n_ticks and not faults.down(i, end * T - offset):
+                end += 1
+            if k < end:
+                host = self.hosts[i]
+                if host is None:  # restarted: a new process, a new incarnation, the plant where it was
+                    await clock.sleep_until(k * T - offset)  # it comes up at its tick, not before
+                    restarts += 1
+                    last = self.last_record[i]
+                    resume = resume_state(last, restarts) if last is not None else None
+                    host = self.hosts[i] = self._host(i, resume, incarnations(self.mission.seed + 7 * restarts,
+                                                                               self.n)[i])
+                    self._event(k * T, "restart", i, f"robot {i} restarted (incarnation {host.incarnation:x})")
+                k = await host.loop(clock, anchor=-offset, period=T, first=k, end=end,
+                                    on_tick=lambda ev, i=i, host=host: self._ticked(i, host, ev),
+                                    stalled=lambda tau, i=i: faults.stalled(i, tau))
+            while k < self.n_ticks and faults.down(i, k * T - offset):
+                await clock.sleep_until(k * T - offset)
+                host = self.hosts[i]
+                if host is not None:  # killed now: the process is gone, the robot stays put
+                    self._event(k * T, "kill", i, f"robot {i} killed")
+                    self.finished.append(host)
+                    host.close()
+                    self.hosts[i] = None
+                self._through(k, i, None)
+                k += 1
+
+    def _event(self, t: float, kind: str, robot: int, detail: str) -> None:
+        self.rec.write(EVENTS_TOPIC, t, {"t": t, "kind": kind, "robot": robot, "detail": detail})
+
+    def _ticked(self, i: int, host: RobotHost, ev: TickEvent) -> None:
+        if ev.held and not self.faults.stalled(i, ev.t - self.faults.clock_offset(i) - self.T):
+            self._event(ev.t, "stall", i, f"robot {i} stalled")
+        self.last_record[i] = ev.out.record
+        link = host.link_record(ev.t, 0.0)
+        self.links_k.setdefault(ev.k, [None] * self.n)[i] = link
+        self.rec.write(link_topic(i), ev.t, link)
+        self._through(ev.k, i, ev.out)
+
+    def _through(self, k: int, i: int, out: TickOutput | None) -> None:
+        """Robot i has been through tick k (``out`` None: it was down); observe every complete tick."""
+        self.pending.setdefault(k, [None] * self.n)[i] = out
+        self.done[k] = self.done.get(k, 0) + 1
+        while self.done.get(self.next_k) == self.n:
+            kk = self.next_k
+            outs = self.pending.pop(kk)
+            self.done.pop(kk)
+            t = kk * self.T
+            records = [o.record if o is not None else down_record(self.last_record[j]) for j, o in enumerate(outs)]
+            messages = self.app.observe(self.mission, t, records)
+            for topic, msg in messages.items():
+                self.rec.write(topic, t, msg)
+            self.rec.write(TOPOLOGY_TOPIC, t, topology_message(t, self.links_k.pop(kk, [None] * self.n)))
+            now = time.perf_counter()
+            self.tick_wall.append(now - self._t0)
+            self._t0 = now
+            m = messages.get("/fleet/metrics", {})
+            self.bar.update(t, f"est {m.get('estimation_error', float('nan')):.3g} m" if m else "")
+            self.next_k += 1
+
+
 def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | None = None,
              summarize: bool = True) -> SimResult:
+    """Run ``mission`` to its end, write its run directory, return its summary."""
     t_wall = time.perf_counter()
     run_dir.mkdir(parents=True, exist_ok=True)
     rundir.write_mission(run_dir, mission.resolved())
-    bus = MemoryBus()
     spec = mission.run_spec()
-    faults = spec.robot_faults
     n = mission.n_robots
-    incs = incarnations(mission.seed, n)
-    run = sim_run_id(mission.seed)
-    truth = TruthBoard(n, mission.payload_shape[-1]) if needs_truth(mission) else None
-    hosts: list[RobotHost | None] = [RobotHost(mission, app.robot(mission, i), bus, incs[i], truth, run=run)
-                                     for i in range(n)]
-    if truth is not None:  # every pose is known before the first tick
-        for h in hosts:
-            assert h is not None
-            h.share_truth(0.0)
-    offsets = [faults.clock_offset(i) for i in range(n)]
-    restarts = [0] * n
-    last_record: list[dict[str, Any] | None] = [None] * n
-    finished: list[RobotHost] = []
-    T = spec.timing.sample_time
-    n_ticks = spec.timing.n_ticks
-    tick_wall: list[float] = []
     channels = dict(app.channels(mission))
     channels.update({link_topic(i): LINK for i in range(n)})
     channels[EVENTS_TOPIC] = EVENTS
     channels[TOPOLOGY_TOPIC] = TOPOLOGY
-    links_k: dict[int, list[dict[str, Any] | None]] = {}
-    # Ticks are events in true mission time: robot i's tick k (its clock reads k T) happens at
-    # k T - offset_i. Each robot publishes as soon as it has ticked; a receiver uses the newest
-    # estimate not stamped after its own tick time, so with no offsets this is exactly the
-    # synchronous scheme (every robot at tick k uses its neighbours' estimates for t_k).
-    queue = [(-offsets[i], i, 0) for i in range(n)]
-    heapq.heapify(queue)
-    pending: dict[int, list[TickOutput | None]] = {}
-    done: dict[int, int] = {}
-    next_k = 0
     with Recorder(run_dir / "run.mcap", channels) as rec, \
             LazyProgress(spec.timing.duration, f"sim {mission.name}", enabled=progress) as bar:
         rec.add_metadata("run", {"mode": "sim", "mission": mission.name, "fleet": mission.fleet,
                                  "seed": str(mission.seed)})
-        for f in faults.faults:
+        for f in spec.robot_faults.faults:
             if f.kind == "clock_offset":
                 rec.write(EVENTS_TOPIC, 0.0, {"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()})
-        t0 = time.perf_counter()
-        while queue:
-            tau, i, k = heapq.heappop(queue)
-            if k + 1 < n_ticks:
-                heapq.heappush(queue, (tau + T, i, k + 1))
-            t = k * T  # the robot's own clock
-            outs = pending.setdefault(k, [None] * n)
-            host = hosts[i]
-            if faults.down(i, tau):
-                if host is not None:  # killed now: the process is gone, the robot stays put
-                    rec.write(EVENTS_TOPIC, t, {"t": t, "kind": "kill", "robot": i, "detail": f"robot {i} killed"})
-                    finished.append(host)
-                    host.close()
-                    hosts[i] = None
-            else:
-                if host is None:  # restarted: a new process, a new incarnation, the plant where it was
-                    restarts[i] += 1
-                    last = last_record[i]
-                    resume = resume_state(last, restarts[i]) if last is not None else None
-                    host = hosts[i] = RobotHost(mission, app.robot(mission, i, resume=resume), bus,
-                                                incarnations(mission.seed + 7 * restarts[i], n)[i], truth,
-                                                run=run)
-                    rec.write(EVENTS_TOPIC, t, {"t": t, "kind": "restart", "robot": i,
-                                                "detail": f"robot {i} restarted (incarnation {host.incarnation:x})"})
-                if faults.stalled(i, tau):
-                    if not faults.stalled(i, tau - T):
-                        rec.write(EVENTS_TOPIC, t, {"t": t, "kind": "stall", "robot": i, "detail": f"robot {i} stalled"})
-                    out = host.hold(t)
-                else:
-                    out = host.step(t)
-                    host.publish(t + T, out, sent=t)
-                outs[i] = out
-                last_record[i] = out.record
-                link = host.link_record(t, 0.0)
-                links_k.setdefault(k, [None] * n)[i] = link
-                rec.write(link_topic(i), t, link)
-            done[k] = done.get(k, 0) + 1
-            while done.get(next_k) == n:  # every robot has been through tick next_k: observe it
-                kk = next_k
-                outs_k = pending.pop(kk)
-                done.pop(kk)
-                records = [o.record if o is not None else down_record(last_record[j]) for j, o in enumerate(outs_k)]
-                messages = app.observe(mission, kk * T, records)
-                for topic, msg in messages.items():
-                    rec.write(topic, kk * T, msg)
-                rec.write(TOPOLOGY_TOPIC, kk * T, topology_message(kk * T, links_k.pop(kk, [None] * n)))
-                now = time.perf_counter()
-                tick_wall.append(now - t0)
-                t0 = now
-                m = messages.get("/fleet/metrics", {})
-                bar.update(kk * T, f"est {m.get('estimation_error', float('nan')):.3g} m" if m else "")
-                next_k += 1
-    live = [h for h in hosts if h is not None]
+        fleet = _Fleet(app, mission, rec, bar)
+        asyncio.run(fleet.run())
+    live = [h for h in fleet.hosts if h is not None]
     for h in live:
         h.close()
     if rec.error is not None:  # the simulation ran to its end, its recording did not: no summary
         raise RecordingError(rec.path, rec.error, rec.dropped)
     wall = time.perf_counter() - t_wall
+    tick_wall = fleet.tick_wall
     summary: dict[str, Any] = {
         "mode": "sim",
         "mission": mission.name,
-        "ticks": n_ticks,
+        "ticks": spec.timing.n_ticks,
         "wall_time_s": wall,
         "realtime_factor": spec.timing.duration / wall if wall > 0 else None,
         "tick_wall_ms": {"mean": 1e3 * float(np.mean(tick_wall)), "max": 1e3 * float(np.max(tick_wall))},
-        "robots": {str(h.robot_id): h.stats() for h in finished + live},
-        "network": network_summary(merge_link_stats([h.stats().get("faults", {}) for h in finished + live]),
+        "robots": {str(h.robot_id): h.stats() for h in fleet.finished + live},
+        "network": network_summary(merge_link_stats([h.stats().get("faults", {}) for h in fleet.finished + live]),
                                    spec.network_faults, spec.timing.duration),
     }
     if summarize:

@@ -146,7 +146,7 @@ def agent_on_a_small_disk(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, room:
     agent._recorder = Recorder(out / "robots" / "robot-0.mcap")
     agent._recorder.ensure_channel(AGENT_TICK, {"title": "agent tick", "type": "object"})
 
-    async def started() -> StartMessage:
+    async def started(_clock: object = None) -> StartMessage:
         return StartMessage(time.time_ns() + 100_000_000, speed=20.0)
 
     agent._wait_start = started  # type: ignore[method-assign]

@@ -1,0 +1,121 @@
+"""The clock seam of the robot loop: what a tick waits on.
+
+A :class:`Clock` tells the time (``now()``, seconds on its own timeline) and waits for a
+time (``await sleep_until(t)``). The robot loop (:meth:`runtime.host.RobotHost.run`) only
+ever uses these two, so the same loop runs on:
+
+- :class:`WallClock`: real time, as a robot process (``fleet run``'s agent) lives it; the
+  timeline is Unix time [s] read from the monotonic clock (immune to clock steps), optionally
+  shifted by the offset measured against the launcher;
+- :class:`LockstepClock`: simulated time shared by many loops in one process (``fleet sim``,
+  and tests running real agents in-process). Time advances only when every participant is
+  waiting, to the earliest wake-up, so a run is deterministic and takes no real time; ties are
+  broken by each participant's ``order`` (``fleet sim``: robot id), then by arrival.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import heapq
+import itertools
+import time
+from typing import Protocol
+
+
+class Clock(Protocol):
+    def now(self) -> float:
+        """The current time [s] on this clock's timeline."""
+        ...
+
+    async def sleep_until(self, t: float) -> None:
+        """Return once ``now() >= t`` (at once if it already is)."""
+        ...
+
+
+class WallClock:
+    """Unix time [s] from the event loop's monotonic clock, plus ``offset_s`` (e.g. the launcher's
+    clock offset, so that deadlines are read on the launcher's clock)."""
+
+    def __init__(self, offset_s: float = 0.0) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._base = time.time_ns() * 1e-9 + offset_s - self._loop.time()
+
+    def now(self) -> float:
+        return self._base + self._loop.time()
+
+    async def sleep_until(self, t: float) -> None:
+        delay = t - self.now()
+        if delay > 0:
+            await asyncio.sleep(delay)
+
+
+class LockstepClock:
+    """Simulated time for several loops of one event loop, advanced only when all of them wait.
+
+    Every loop that uses the clock is a participant: :meth:`join` it before it first waits
+    (synchronously, before the scheduler can see the others all waiting) and :meth:`leave` it
+    when it ends; :meth:`participant` does both around a task. While any participant runs, time
+    stands still; once every participant waits in :meth:`sleep_until` (or :meth:`view`'s), the
+    earliest wake-up (by time, then ``order``, then arrival) is woken and ``now()`` jumps to it.
+    """
+
+    def __init__(self, start: float = 0.0) -> None:
+        self._now = start
+        self._active = 0
+        self._waiting: list[tuple[float, int, int, asyncio.Future[None]]] = []
+        self._seq = itertools.count()
+
+    def now(self) -> float:
+        return self._now
+
+    def join(self) -> None:
+        self._active += 1
+
+    def leave(self) -> None:
+        self._active -= 1
+        self._advance()
+
+    async def sleep_until(self, t: float, order: int = 0) -> None:
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        heapq.heappush(self._waiting, (t, order, next(self._seq), fut))
+        self._advance()
+        try:
+            await fut
+        except asyncio.CancelledError:
+            # A cancelled sleeper no longer waits: let the others go on.
+            self._waiting = [w for w in self._waiting if w[3] is not fut]
+            heapq.heapify(self._waiting)
+            raise
+
+    def view(self, order: int) -> OrderedClock:
+        """This clock as one participant sees it: its wake-ups rank ``order`` among equal times."""
+        return OrderedClock(self, order)
+
+    async def participant(self, coro: object) -> object:
+        """Run ``coro`` (an awaitable) as a participant that has already :meth:`join` ed; leave after."""
+        try:
+            return await coro  # type: ignore[misc]
+        finally:
+            self.leave()
+
+    def _advance(self) -> None:
+        while self._waiting and len(self._waiting) >= self._active:
+            t, _order, _seq, fut = heapq.heappop(self._waiting)
+            if fut.done():  # cancelled meanwhile
+                continue
+            self._now = max(self._now, t)
+            fut.set_result(None)
+            return
+
+
+class OrderedClock:
+    """A :class:`LockstepClock` seen by one participant (see :meth:`LockstepClock.view`)."""
+
+    def __init__(self, clock: LockstepClock, order: int) -> None:
+        self.clock, self.order = clock, order
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    async def sleep_until(self, t: float) -> None:
+        await self.clock.sleep_until(t, self.order)
