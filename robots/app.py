@@ -72,6 +72,14 @@ class FormationApp:
     def robot(self, mission: Mission, robot_id: int, resume: Mapping[str, Any] | None = None) -> FormationRobot:
         return FormationRobot(mission, robot_id, resume=resume)
 
+    def resume(self, mission: Mission, record: Mapping[str, Any], restart: int) -> dict[str, Any]:
+        """A restarted robot's body is where its last record saw it."""
+        return {"position": record["true_position"], "heading": record.get("heading"), "restart": restart}
+
+    def progress(self, mission: Mission, messages: Mapping[str, Mapping[str, Any]]) -> str:
+        m = messages.get("/fleet/metrics")
+        return f"est {m.get('estimation_error', float('nan')):.3g} m" if m else ""
+
     def channels(self, mission: Mission) -> dict[str, dict[str, Any]]:
         out = {f"/robot/{i}/state": ROBOT_STATE for i in range(mission.n_robots)}
         out["/fleet/reference"] = REFERENCE

@@ -37,11 +37,11 @@ import msgpack
 import numpy as np
 
 from runtime import envelope, keys, missionfile, rundir
-from runtime.app import App, MissionLike, TickOutput
+from runtime.app import App, MissionLike
 from runtime.clock import Clock, WallClock
 from runtime.envelope import Reject
 from runtime.errors import FleetError, TransportError
-from runtime.host import RobotHost, TickEvent, resume_state
+from runtime.host import RobotHost, TickEvent, tick_record
 from runtime.recorder import Recorder
 
 log = logging.getLogger("fleet.agent")
@@ -202,16 +202,6 @@ class LatenessHistogram:
 @dataclass
 class TickStats:
     lateness: LatenessHistogram = field(default_factory=LatenessHistogram)
-
-
-def tick_record(k: int, t: float, lateness: float, host: RobotHost, out: TickOutput) -> dict[str, Any]:
-    """What the agent records per tick: its program's record plus the host's view of the links."""
-    return {
-        "k": k, **host.link_record(t, lateness),
-        "accepted_per_sender": {str(j): c for j, c in sorted(host.inbox.per_sender.items())},
-        "expected_per_sender": {str(j): host.inbox.expected(j) for j in sorted(host.inbox.per_sender)},
-        "record": out.record,
-    }
 
 
 def parent_gone() -> bool:
@@ -486,7 +476,7 @@ class Agent:
                 last = msg["record"]
         if last is None:
             raise FleetError(f"robot {self.robot_id}: no previous recording to resume from in {self.cfg.out_dir}")
-        return resume_state(last, self.cfg.restart)
+        return dict(self.app.resume(self.mission, last, self.cfg.restart))
 
     # -- work ----------------------------------------------------------------------------
     async def run(self) -> int:

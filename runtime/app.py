@@ -132,6 +132,15 @@ class App(Protocol):
         ``position`` and ``heading``, from which a simulated plant continues."""
         ...
 
+    def resume(self, mission: MissionLike, record: Mapping[str, Any], restart: int) -> Mapping[str, Any]:
+        """What robot ``record``'s program resumes from after its ``restart``-th restart (passed to
+        :meth:`robot` as ``resume``), given its last tick record (a simulated body stays where it was)."""
+        ...
+
+    def progress(self, mission: MissionLike, messages: Mapping[str, Mapping[str, Any]]) -> str:
+        """A few words for the progress line, from one tick's :meth:`observe` messages ("" for none)."""
+        ...
+
     def channels(self, mission: MissionLike) -> dict[str, dict[str, Any]]:
         """Topic -> JSON Schema for every channel the app records (``{i}`` in a topic means per robot)."""
         ...

@@ -209,6 +209,13 @@ def check_app(app: App, mission: MissionLike) -> list[str]:
     finally:
         for p in programs.values():
             p.close()
+    resumed = _call(problems, f"{name}: resume(mission, record, 1)", lambda: app.resume(mission, records[0], 1))
+    if resumed is not None:
+        if not isinstance(resumed, Mapping):
+            problems.append(f"{name}: resume() must return a mapping, got {type(resumed).__name__}")
+        else:
+            _call(problems, f"{name}: robot(mission, 0, resume=...)",
+                  lambda: app.robot(mission, 0, resume=resumed).close())
     for label, recs in (("every robot ticked", records), ("robot 0 did not tick", [None, *records[1:]])):
         msgs = _call(problems, f"{name}: observe(t=0, {label})", lambda recs=recs: app.observe(mission, 0.0, recs))
         if msgs is None:
@@ -220,4 +227,7 @@ def check_app(app: App, mission: MissionLike) -> list[str]:
             if not _topic_known(topic, channels):
                 problems.append(f"{name}: observe() wrote {topic!r}, which channels() does not declare")
             _jsonable(problems, f"{name}: observe({label})[{topic!r}]", msg)
+        note = _call(problems, f"{name}: progress(mission, messages)", lambda msgs=msgs: app.progress(mission, msgs))
+        if note is not None and not isinstance(note, str):
+            problems.append(f"{name}: progress() must return a str, got {type(note).__name__}")
     return problems

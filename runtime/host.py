@@ -45,11 +45,6 @@ def potential_in_neighbours(mission: MissionLike, robot: int) -> tuple[int, ...]
     return tuple(sorted(senders))
 
 
-def resume_state(record: dict[str, Any], restart: int) -> dict[str, Any]:
-    """What a restarted robot program resumes from: its body where its last record saw it."""
-    return {"position": record["true_position"], "heading": record.get("heading"), "restart": restart}
-
-
 def needs_truth(mission: MissionLike) -> bool:
     """Does the simulated physics need every robot's true pose (proximity links, laser)?"""
     return mission.run_spec().shares_truth
@@ -69,6 +64,17 @@ class TickEvent:
     """No decision was made: the process was stalled (or overslept); the last command was held."""
     work_s: float = 0.0
     """Wall time the step and publish took [s]."""
+
+
+def tick_record(k: int, t: float, lateness: float, host: RobotHost, out: TickOutput) -> dict[str, Any]:
+    """One tick as a robot process records it (``/agent/tick``), and as both hosts tally it for
+    summary.json: the program's record plus the host's view of the links."""
+    return {
+        "k": k, **host.link_record(t, lateness),
+        "accepted_per_sender": {str(j): c for j, c in sorted(host.inbox.per_sender.items())},
+        "expected_per_sender": {str(j): host.inbox.expected(j) for j in sorted(host.inbox.per_sender)},
+        "record": out.record,
+    }
 
 
 class RobotHost:

@@ -19,7 +19,7 @@ import json
 import math
 import os
 from collections import Counter, defaultdict
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -103,14 +103,21 @@ def recordings(run_dir: Path, robot: int) -> list[Path]:
     return ([first] if first.is_file() else []) + restarts
 
 
-class RobotStream:
-    """One robot's tick records in tick order, read lazily; keeps only light statistics."""
+def runtime_channels(app: App, mission: MissionLike) -> dict[str, dict[str, Any]]:
+    """Every channel of a run's ``run.mcap``: the app's, and the runtime's own (per-robot links,
+    fault events, the graph in force), the same under ``fleet sim`` and ``fleet merge``."""
+    channels = dict(app.channels(mission))
+    channels.update({link_topic(i): LINK for i in range(mission.n_robots)})
+    channels[EVENTS_TOPIC] = EVENTS
+    channels[TOPOLOGY_TOPIC] = TOPOLOGY
+    return channels
 
-    def __init__(self, paths: list[Path]) -> None:
-        self._it: Iterator[tuple[Path, dict[str, Any]]] = ((p, msg) for p in paths for _t, _s, msg in read_messages(p))
-        self.path: Path | None = paths[0] if paths else None
-        """The recording the next record comes from (named by errors)."""
-        self._next: dict[str, Any] | None = self._pull()
+
+class RobotTally:
+    """Light statistics of one robot's tick records (:func:`runtime.host.tick_record`), fed in
+    tick order: by ``fleet sim`` as it makes them, by ``fleet merge`` as it reads them back."""
+
+    def __init__(self) -> None:
         self.ticks = 0
         self.lateness: list[float] = []
         self.ages: dict[int, list[float]] = defaultdict(list)
@@ -126,27 +133,8 @@ class RobotStream:
         self.last_tick: int | None = None
         self.fault_parts: list[dict[str, Any]] = []  # link counters of earlier processes (restarts)
 
-    def _pull(self) -> dict[str, Any] | None:
-        got = next(self._it, None)
-        if got is None:
-            return None
-        self.path, msg = got
-        return msg
-
-    def at(self, k: int) -> dict[str, Any] | None:
-        """The record of tick k, or None; records of earlier ticks (overlaps after a restart) are skipped."""
-        try:
-            return self._at(k)
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a record not shaped as written
-            raise FleetError(f"{self.path}: corrupted tick record near tick {k} "
-                             f"({type(exc).__name__}: {exc})") from None
-
-    def _at(self, k: int) -> dict[str, Any] | None:
-        while self._next is not None and int(self._next["k"]) < k:
-            self._next = self._pull()
-        if self._next is None or int(self._next["k"]) != k:
-            return None
-        tk, self._next = self._next, self._pull()
+    def add(self, k: int, tk: dict[str, Any]) -> None:
+        """Tick k's record ``tk``."""
         self.ticks += 1
         late = tk["lateness"]
         if late is not None and math.isfinite(late):  # null: a tick that passed while stalled
@@ -169,6 +157,40 @@ class RobotStream:
                 self.accepted_before[j] += int(c)
         self.last = {key: v for key, v in tk.items() if key != "record"}
         self.last_record = tk["record"]
+
+
+class RobotStream(RobotTally):
+    """One robot's tick records in tick order, read lazily from its recordings and tallied."""
+
+    def __init__(self, paths: list[Path]) -> None:
+        super().__init__()
+        self._it: Iterator[tuple[Path, dict[str, Any]]] = ((p, msg) for p in paths for _t, _s, msg in read_messages(p))
+        self.path: Path | None = paths[0] if paths else None
+        """The recording the next record comes from (named by errors)."""
+        self._next: dict[str, Any] | None = self._pull()
+
+    def _pull(self) -> dict[str, Any] | None:
+        got = next(self._it, None)
+        if got is None:
+            return None
+        self.path, msg = got
+        return msg
+
+    def at(self, k: int) -> dict[str, Any] | None:
+        """The record of tick k, or None; records of earlier ticks (overlaps after a restart) are skipped."""
+        try:
+            return self._at(k)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:  # a record not shaped as written
+            raise FleetError(f"{self.path}: corrupted tick record near tick {k} "
+                             f"({type(exc).__name__}: {exc})") from None
+
+    def _at(self, k: int) -> dict[str, Any] | None:
+        while self._next is not None and int(self._next["k"]) < k:
+            self._next = self._pull()
+        if self._next is None or int(self._next["k"]) != k:
+            return None
+        tk, self._next = self._next, self._pull()
+        self.add(k, tk)
         return tk
 
     @property
@@ -195,10 +217,7 @@ def merge(app: App, mission: MissionLike, run_dir: Path, events: list[dict[str, 
     spec = mission.run_spec()
     T = spec.timing.sample_time
     n_ticks = spec.timing.n_ticks
-    channels = dict(app.channels(mission))
-    channels.update({link_topic(i): LINK for i in range(n)})
-    channels[EVENTS_TOPIC] = EVENTS
-    channels[TOPOLOGY_TOPIC] = TOPOLOGY
+    channels = runtime_channels(app, mission)
     pending = sorted(events or [], key=lambda e: e["t"])
     pending = [{"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()}
                for f in spec.robot_faults.faults if f.kind == "clock_offset"] + pending
@@ -232,7 +251,8 @@ def merge(app: App, mission: MissionLike, run_dir: Path, events: list[dict[str, 
         if rec.error is not None:
             raise FleetError(f"cannot write {target}: {rec.error} (the robots' recordings are intact: "
                              f"fleet merge {run_dir} again once there is room)")
-        summary = runtime_summary(mission, run_dir, streams, n_ticks)  # its faults too before the rename
+        counters = {i: read_stats(run_dir / "robots" / f"robot-{i}.json") or None for i in range(n)}
+        summary = runtime_summary(mission, streams, n_ticks, counters)  # its faults too before the rename
         os.replace(tmp, target)
     finally:
         with contextlib.suppress(OSError):
@@ -285,7 +305,7 @@ class Schedule:
         estimate of tick k is for tick k + 1), whatever the graph in force."""
         return int(np.count_nonzero(self.up[j, :-1] & self.up[i, 1:]))
 
-    def link_due(self, j: int, i: int, receiver: RobotStream | None) -> int:
+    def link_due(self, j: int, i: int, receiver: RobotTally | None) -> int:
         """Ticks k >= 1 at which i was meant to use j's estimate of tick k-1: both meant to run and
         the link j -> i in force (by the schedule; for a proximity graph, as i saw it)."""
         both = np.zeros(self.n_ticks, dtype=bool)
@@ -313,8 +333,11 @@ def read_stats(path: Path) -> dict[str, Any]:
     return data
 
 
-def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, RobotStream],
-                    n_ticks: int) -> dict[str, Any]:
+def runtime_summary(mission: MissionLike, streams: Mapping[int, RobotTally], n_ticks: int,
+                    counters: Mapping[int, dict[str, Any] | None]) -> dict[str, Any]:
+    """The runtime's part of summary.json, the same under ``fleet sim`` and ``fleet run``: per robot
+    (``robots``), per link against the schedule (``links``), the network, the fleet. ``streams``:
+    each robot's tally; ``counters``: each robot's counters (``robots/robot-<i>.json``), or None."""
     robots: dict[str, Any] = {}
     links: dict[str, Any] = {}
     spec = mission.run_spec()
@@ -323,8 +346,7 @@ def runtime_summary(mission: MissionLike, run_dir: Path, streams: dict[int, Robo
     sent_by = {i: int(s.last.get("sent", 0)) for i, s in streams.items()}
     for i in range(mission.n_robots):
         st = streams.get(i)
-        stats_file = run_dir / "robots" / f"robot-{i}.json"
-        stats = read_stats(stats_file) or None
+        stats = counters.get(i)
         due = sched.due_ticks(i)
         ticked = st.ticked if st is not None else set()
         missed = sorted(due - ticked)

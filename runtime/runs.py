@@ -5,9 +5,9 @@ and ``summary.json``. :func:`load_run` returns a :class:`Run` whose
 :meth:`Run.channel` stacks every field of a channel over its messages::
 
     run = load_run("runs/experiment1-20240101T120000Z")
-    state = run.channel("/robot/0/state")
-    state["t"]              # (K,) [s]
-    state["true_position"]  # (K, n) [m]
+    link = run.channel("/robot/0/link")   # the runtime's own channel (the app's are alike)
+    link["t"]               # (K,) [s]
+    link["lateness"]        # (K,) [s]
 
 Recordings of killed processes have no summary or footer; they are read
 sequentially up to the last complete record, and :attr:`Run.truncated` says so.

@@ -9,7 +9,9 @@ repeatable. Writes the run directory of DESIGN.md section 7.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,16 +21,15 @@ import numpy as np
 from runtime import rundir
 from runtime.app import App, MissionLike, TickOutput
 from runtime.clock import LockstepClock
-from runtime.faults import merge_link_stats, network_summary
-from runtime.host import RobotHost, TickEvent, resume_state
+from runtime.host import RobotHost, TickEvent, tick_record
 from runtime.merge import (
-    EVENTS,
     EVENTS_TOPIC,
-    LINK,
-    TOPOLOGY,
     TOPOLOGY_TOPIC,
+    RobotTally,
     down_record,
     link_topic,
+    runtime_channels,
+    runtime_summary,
     topology_message,
 )
 from runtime.progress import LazyProgress
@@ -82,7 +83,7 @@ class _Fleet:
             for h in self.hosts:
                 assert h is not None
                 h.share_truth(0.0)
-        self.finished: list[RobotHost] = []
+        self.tallies = {i: RobotTally() for i in range(n)}  # for summary.json, as fleet merge tallies
         self.last_record: list[dict[str, Any] | None] = [None] * n
         self.pending: dict[int, list[TickOutput | None]] = {}
         self.links_k: dict[int, list[dict[str, Any] | None]] = {}
@@ -91,9 +92,9 @@ class _Fleet:
         self.tick_wall: list[float] = []
         self._t0 = time.perf_counter()
 
-    def _host(self, i: int, resume: dict[str, Any] | None, incarnation: int) -> RobotHost:
-        return RobotHost(self.mission, self.app.robot(self.mission, i, resume=resume), self.bus, incarnation,
-                         self.truth, run=self.run_id)
+    def _host(self, i: int, resume: Mapping[str, Any] | None, incarnation: int) -> RobotHost:
+        program = self.app.robot(self.mission, i) if resume is None else self.app.robot(self.mission, i, resume=resume)
+        return RobotHost(self.mission, program, self.bus, incarnation, self.truth, run=self.run_id)
 
     async def run(self) -> None:
         for _ in range(self.n):
@@ -117,7 +118,7 @@ class _Fleet:
                     await clock.sleep_until(k * T - offset)  # it comes up at its tick, not before
                     restarts += 1
                     last = self.last_record[i]
-                    resume = resume_state(last, restarts) if last is not None else None
+                    resume = self.app.resume(self.mission, last, restarts) if last is not None else None
                     host = self.hosts[i] = self._host(i, resume, incarnations(self.mission.seed + 7 * restarts,
                                                                                self.n)[i])
                     self._event(k * T, "restart", i, f"robot {i} restarted (incarnation {host.incarnation:x})")
@@ -129,7 +130,6 @@ class _Fleet:
                 host = self.hosts[i]
                 if host is not None:  # killed now: the process is gone, the robot stays put
                     self._event(k * T, "kill", i, f"robot {i} killed")
-                    self.finished.append(host)
                     host.close()
                     self.hosts[i] = None
                 self._through(k, i, None)
@@ -143,6 +143,7 @@ class _Fleet:
             self._event(ev.t, "stall", i, f"robot {i} stalled")
         self.last_record[i] = ev.out.record
         link = host.link_record(ev.t, 0.0)
+        self.tallies[i].add(ev.k, tick_record(ev.k, ev.t, math.nan if ev.held else 0.0, host, ev.out))
         self.links_k.setdefault(ev.k, [None] * self.n)[i] = link
         self.rec.write(link_topic(i), ev.t, link)
         self._through(ev.k, i, ev.out)
@@ -164,8 +165,7 @@ class _Fleet:
             now = time.perf_counter()
             self.tick_wall.append(now - self._t0)
             self._t0 = now
-            m = messages.get("/fleet/metrics", {})
-            self.bar.update(t, f"est {m.get('estimation_error', float('nan')):.3g} m" if m else "")
+            self.bar.update(t, self.app.progress(self.mission, messages))
             self.next_k += 1
 
 
@@ -177,10 +177,7 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     rundir.write_mission(run_dir, mission.resolved())
     spec = mission.run_spec()
     n = mission.n_robots
-    channels = dict(app.channels(mission))
-    channels.update({link_topic(i): LINK for i in range(n)})
-    channels[EVENTS_TOPIC] = EVENTS
-    channels[TOPOLOGY_TOPIC] = TOPOLOGY
+    channels = runtime_channels(app, mission)
     with Recorder(run_dir / "run.mcap", channels) as rec, \
             LazyProgress(spec.timing.duration, f"sim {mission.name}", enabled=progress) as bar:
         rec.add_metadata("run", {"mode": "sim", "mission": mission.name, "fleet": mission.fleet,
@@ -204,9 +201,9 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
         "wall_time_s": wall,
         "realtime_factor": spec.timing.duration / wall if wall > 0 else None,
         "tick_wall_ms": {"mean": 1e3 * float(np.mean(tick_wall)), "max": 1e3 * float(np.max(tick_wall))},
-        "robots": {str(h.robot_id): h.stats() for h in fleet.finished + live},
-        "network": network_summary(merge_link_stats([h.stats().get("faults", {}) for h in fleet.finished + live]),
-                                   spec.network_faults, spec.timing.duration),
+        # The same shape as fleet run's: a lockstep clock is never late and never misses a deadline.
+        **runtime_summary(mission, fleet.tallies, spec.timing.n_ticks,
+                          {i: {"deadline_misses": 0} for i in range(n)}),
     }
     if summarize:
         summary.update(app.summarize(mission, run_dir))

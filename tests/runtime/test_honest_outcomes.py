@@ -202,7 +202,7 @@ def test_an_outage_that_lasts_to_the_end_is_seen(tmp_path: Path) -> None:
     for k in range(n_ticks):
         for s in streams.values():
             s.at(k)
-    summary = runtime_summary(mission, tmp_path, streams, n_ticks)
+    summary = runtime_summary(mission, streams, n_ticks, {0: None, 1: None})
     link = summary["links"]["0->1"]
     assert link["sequence_ratio"] == 1.0  # what used to be the headline
     assert link["usable_ratio"] < 0.15

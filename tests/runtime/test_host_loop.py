@@ -19,6 +19,7 @@ from runtime import keys, missionfile
 from runtime.agent import Agent, AgentConfig, StartMessage, stop_payload
 from runtime.clock import LockstepClock
 from runtime.inbox import max_age_ticks
+from runtime.merge import merge
 from runtime.runs import read_messages
 from runtime.sim import simulate
 from runtime.transport.memory import MemoryBus
@@ -183,3 +184,16 @@ def test_a_killed_neighbours_estimate_ages_out_after_max_age(tmp_path: Path):
             assert math.isclose(by_k[k]["ages"][0], (k - 11) * f.T)
         # ... then the link is in force with nothing fresh on it, to the end.
         assert all(by_k[k]["missing"] == [killed] and by_k[k]["used"] == [] for k in range(12 + m_age, n_ticks))
+
+
+def test_both_hosts_write_one_summary_shape_with_the_same_figures(tmp_path: Path):
+    """fleet merge of in-process agents' recordings and fleet sim tally the same tick records into
+    the same robots, links, network and fleet sections."""
+    f = Fleet(tmp_path / "run")
+    f.run(list(range(f.mission.n_robots)))
+    app, mission = missionfile.load(QUICK)
+    run = merge(app, mission, tmp_path / "run")
+    sim = simulate(app, mission, tmp_path / "sim", progress=False, summarize=False).summary
+    for key in ("robots", "links", "network", "fleet"):
+        assert run[key] == sim[key], key
+    assert sim["fleet"]["usable_ratio_min"] == 1.0  # a lossless lockstep run: every due estimate used
