@@ -153,6 +153,11 @@ class FormationApp:
 
         return campaign_metrics.campaign_metrics(run_dir, spec)
 
+    def summary_metrics(self, summary: Mapping[str, Any]) -> dict[str, Any]:
+        from robots import campaign_metrics
+
+        return campaign_metrics.summary_metrics(summary)
+
     def plot(self, run_dir: Path, out_dir: Path) -> list[Path]:
         from robots import plots
 

@@ -18,7 +18,9 @@ A window that holds no tick of a run gives empty cells (None), never 0.
 
 from __future__ import annotations
 
+import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -109,4 +111,35 @@ def campaign_metrics(run_dir: Path, spec: MetricsSpec | None) -> dict[str, Any]:
             out[f"{name}.{w}.mean"] = _finite(vals, np.mean)
             fin = vals[np.isfinite(vals)]
             out[f"{name}.{w}.final"] = float(fin[-1]) if fin.size else None
+    return out
+
+
+def _num(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    v = float(value)
+    return v if math.isfinite(v) else None
+
+
+def summary_metrics(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The formation's columns of every campaign table, from one run's summary.json.
+
+    ``<error>.settled_max`` and ``<error>.peak`` [m] for every entry of ``errors``;
+    ``input_peak``; and after a restart ``recovery_time`` [s] (the longest of the
+    restarts', None when one never recovered). Read defensively: a missing or
+    non-finite value is None.
+    """
+    out: dict[str, Any] = {}
+    errors = summary.get("errors")
+    errors = errors if isinstance(errors, Mapping) else {}
+    for name, stats in errors.items():
+        stats = stats if isinstance(stats, Mapping) else {}
+        out[f"{name}.settled_max"] = _num(stats.get("settled_max"))
+        out[f"{name}.peak"] = _num(stats.get("peak"))
+    inputs = summary.get("inputs")
+    out["input_peak"] = _num(inputs.get("peak")) if isinstance(inputs, Mapping) else None
+    rec = summary.get("recovery")
+    if isinstance(rec, list) and rec:
+        times = [_num(r.get("recovery_time")) if isinstance(r, Mapping) else None for r in rec]
+        out["recovery_time"] = max(t for t in times if t is not None) if all(t is not None for t in times) else None
     return out

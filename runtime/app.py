@@ -131,6 +131,15 @@ class CampaignApp(Protocol):
         ...
 
 
+class CampaignTableApp(Protocol):
+    """Optional method: the application's columns of every campaign table."""
+
+    def summary_metrics(self, summary: Mapping[str, Any]) -> dict[str, Any]:
+        """Metric name -> number or None from one run's summary.json; the runtime adds its
+        own (network) columns after these. Without it a table has only the runtime's."""
+        ...
+
+
 class TableApp(Protocol):
     """Optional method ``fleet table`` uses when an application has it."""
 

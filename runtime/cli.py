@@ -18,9 +18,7 @@ from typing import Any
 
 from runtime import auth, campaign, missionfile, rundir
 from runtime.errors import FleetError
-
-EXIT_OK, EXIT_FAIL, EXIT_INVALID = 0, 1, 2
-EXIT_RECORDING = 3  # the run went on, its recording did not (disk full, I/O error); see runtime.agent
+from runtime.exitcodes import EXIT_FAIL, EXIT_INTERRUPTED, EXIT_INVALID, EXIT_OK, EXIT_RECORDING
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -490,7 +488,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INVALID
     except KeyboardInterrupt:
         print(f"fleet {args.command}: interrupted", file=sys.stderr, flush=True)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 def entry() -> None:

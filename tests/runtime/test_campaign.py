@@ -372,18 +372,32 @@ def _summary(settled: float, conv: list[float | None], network: dict[str, Any] |
 
 
 def test_summary_metrics_reads_the_network_section_defensively() -> None:
+    app = FormationApp().summary_metrics
     m = campaign.summary_metrics(_summary(0.01, [3.0, 9.0, 6.0], {
         "offered": 100, "delivered": 70, "dropped": {"loss": 20, "burst": 7, "partition": 3},
-        "duplicated": 0, "delayed": 5, "configured_loss": 0.3, "measured_loss": 0.3}))
+        "duplicated": 0, "delayed": 5, "configured_loss": 0.3, "measured_loss": 0.3}), app_metrics=app)
     assert m["formation_error.settled_max"] == 0.02
     assert m["estimation_error.peak"] == 3.0
     assert "convergence_time" not in m  # the time to stay below 1 cm is not a headline
     assert m["input_peak"] == 0.4
     assert (m["net.offered"], m["net.dropped"], m["net.measured_loss"]) == (100, 30, 0.3)
-    m = campaign.summary_metrics(_summary(0.01, [3.0, None, 6.0]))
+    m = campaign.summary_metrics(_summary(0.01, [3.0, None, 6.0]), app_metrics=app)
     assert (m["net.offered"], m["net.dropped"], m["net.measured_loss"]) == (0, 0, None)
-    m = campaign.summary_metrics(_summary(0.01, [1.0, 2.0, 3.0], {"offered": None, "dropped": None}))
+    m = campaign.summary_metrics(_summary(0.01, [1.0, 2.0, 3.0], {"offered": None, "dropped": None}),
+                                 app_metrics=app)
     assert (m["net.offered"], m["net.dropped"]) == (0, 0)
+
+
+def test_the_runtime_names_no_application_metric() -> None:
+    """Without the application's declaration the table holds only the runtime's (network)
+    columns: the runtime knows no formation field by name."""
+    summary = _summary(0.01, [3.0, 9.0, 6.0], {"offered": 10, "dropped": {"loss": 1}})
+    summary["recovery"] = [{"recovery_time": 4.0}]
+    m = campaign.summary_metrics(summary)
+    assert all(k.startswith("net.") for k in m), sorted(m)
+    m = campaign.summary_metrics(summary, app_metrics=FormationApp().summary_metrics)
+    assert (m["recovery_time"], m["centroid_error.settled_max"]) == (4.0, 0.01)
+    assert list(m).index("input_peak") < list(m).index("net.offered")  # the app's columns first
 
 
 def test_aggregate_over_seeds_skips_failed_runs_and_undefined_values() -> None:

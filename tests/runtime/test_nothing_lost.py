@@ -113,11 +113,11 @@ def test_a_campaign_case_whose_recording_fails_is_a_failed_case(tmp_path: Path,
                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     """simulate() itself refuses to pass a half-recorded run for a whole one: a campaign case
     (which calls it directly) fails, and no summary.json is written for it."""
-    from runtime import campaign
+    from runtime.campaign.executors import sim_case
 
     small_disk(monkeypatch, 40_000)
     raw = missionfile.read_yaml(QUICK)
-    res = campaign._sim_case(raw, str(QUICK), str(tmp_path / "case"))
+    res = sim_case(raw, str(QUICK), str(tmp_path / "case"))
     assert res["ok"] is False
     assert "RecordingError: the recording failed" in res["error"]
     assert "No space left" in res["error"]
