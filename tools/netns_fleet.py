@@ -31,8 +31,11 @@ from typing import Any
 
 import yaml
 
-from runtime import missionfile, netns, rundir
-from runtime.errors import FleetError, MissionError
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout, for tools.netns
+
+from runtime import missionfile, rundir  # noqa: E402
+from runtime.errors import FleetError, MissionError  # noqa: E402
+from tools import netns  # noqa: E402
 
 
 def _ids(text: str) -> tuple[int, ...]:

@@ -1,6 +1,6 @@
 """Agents on separate hosts: every robot, the launcher and a router in their own network namespaces.
 
-Each test builds a :class:`runtime.netns.NetnsFleet` with named hosts: the router
+Each test builds a :class:`tools.netns.NetnsFleet` with named hosts: the router
 (``fleet router``) runs in the hub namespace at ``.1``, the launcher (``fleet run M
 --only '' --router ...``, no local robots) on host ``launcher`` at ``.2``, outside
 processes on host ``intruder`` at ``.3``, and robot i's agent in its own namespace at
@@ -13,7 +13,7 @@ An observer on the launcher's host (a plain Zenoh client of the router) logs the
 robots' liveliness, the start message and the robots' status messages with wall
 times, so the tests can act at a given tick and measure detection and rejoin times.
 
-They need root (skipped with the reason from :func:`runtime.netns.available`
+They need root (skipped with the reason from :func:`tools.netns.available`
 otherwise); every namespace is removed and every process killed by PID, which each
 test checks. Measured figures are in docs/netns.md.
 """
@@ -43,12 +43,12 @@ from hypothesis import strategies as st
 
 from robots.app import FormationApp
 from robots.mission import parse
-from runtime import netns
 from runtime.errors import MissionError
 from runtime.runs import read_messages
 from runtime.sim import simulate
 from tests.conftest import CONFIGS, ROOT
 from tests.runtime.fleetproc import pid_alive
+from tools import netns
 
 SUBNET = "10.215.0.0/24"
 LEASE_MS = 1000

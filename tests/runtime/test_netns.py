@@ -2,7 +2,7 @@
 
 The first tests need nothing special. The others (marked ``netns``) build
 namespaces, a bridge, veths and nftables tables, so they need root; they are
-skipped with the reason from :func:`runtime.netns.available` where that fails.
+skipped with the reason from :func:`tools.netns.available` where that fails.
 Every namespace they create is removed and every process they start is killed
 by PID, which the tests check.
 """
@@ -24,10 +24,10 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from runtime import netns
 from runtime.errors import MissionError
 from tests.conftest import CONFIGS
 from tests.runtime.fleetproc import pid_alive
+from tools import netns
 
 SUBNET = "10.213.0.0/24"
 
