@@ -1,5 +1,17 @@
-"""``python -m runtime`` is the ``fleet`` command."""
+"""``python -m runtime`` is the ``fleet`` command; the ``fleet`` console script enters here too."""
 
-from runtime.cli import entry
+from __future__ import annotations
 
-entry()
+
+def main() -> None:
+    """Set the process up (before numpy is imported), then run the command line."""
+    from runtime.startup import process_defaults
+
+    process_defaults()
+    from runtime.cli import entry
+
+    entry()
+
+
+if __name__ == "__main__":
+    main()

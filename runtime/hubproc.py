@@ -129,7 +129,7 @@ class HubProcess:
     def start(self, timeout: float = 20.0) -> None:
         with self.log_path.open("ab") as log:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "runtime.hubproc", json.dumps(self.spec)],
+                [sys.executable, "-P", "-m", "runtime.hubproc", json.dumps(self.spec)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, start_new_session=True,
             )
         assert self.proc.stdout is not None

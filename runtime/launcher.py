@@ -131,7 +131,7 @@ class RouterClient:
 
 def agent_command(mission_file: Path, robot: int, endpoint: str, out: Path, lease_ms: int,
                   start_timeout: float = 600.0) -> list[str]:
-    return [sys.executable, "-m", "runtime", "agent", "--mission", str(mission_file), "--id", str(robot),
+    return [sys.executable, "-P", "-m", "runtime", "agent", "--mission", str(mission_file), "--id", str(robot),
             "--connect", endpoint, "--out", str(out), "--lease-ms", str(lease_ms),
             "--start-timeout", f"{start_timeout:g}"]
 

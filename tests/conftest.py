@@ -6,6 +6,10 @@ from pathlib import Path
 
 import pytest
 
+from runtime.startup import process_defaults
+
+process_defaults()  # this test process, like a fleet process: one BLAS thread (before numpy)
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
 

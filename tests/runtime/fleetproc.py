@@ -23,8 +23,9 @@ from tests.conftest import CONFIGS, ROOT
 class Proc:
     """A subprocess whose stderr lines are collected on a thread, so waits can time out."""
 
-    def __init__(self, args: list[str], cwd: Path = ROOT) -> None:
-        self.popen = subprocess.Popen([sys.executable, "-m", "runtime", *args], cwd=cwd,
+    def __init__(self, args: list[str], cwd: Path = ROOT, command: list[str] | None = None) -> None:
+        command = [sys.executable, "-m", "runtime"] if command is None else command
+        self.popen = subprocess.Popen([*command, *args], cwd=cwd,
                                       stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, text=True, start_new_session=True)
         self.lines: queue.Queue[str] = queue.Queue()
@@ -114,9 +115,10 @@ def kill_pids(pids: Iterator[int] | list[int]) -> None:
 
 
 @contextmanager
-def fleet_process(args: list[str]) -> Iterator[Proc]:
-    """Run ``python -m runtime ARGS``; on exit kill it and every robot it listed by PID."""
-    proc = Proc(args)
+def fleet_process(args: list[str], cwd: Path = ROOT, command: list[str] | None = None) -> Iterator[Proc]:
+    """Run ``python -m runtime ARGS`` (or ``command ARGS``) in ``cwd``; on exit kill it and
+    every robot it listed by PID."""
+    proc = Proc(args, cwd, command)
     out = None
     if "--out" in args:
         out = Path(args[args.index("--out") + 1])
