@@ -46,7 +46,7 @@ def check(mission: Mission) -> CheckReport:
     # sufficient conditions are information only.
     feasibility = feasibility_warnings(m)
     assumptions: list[str] = []
-    unmet: dict[str, list[tuple[float, str, float]]] = {}
+    unmet: dict[str, list[tuple[float, str, float, analysis.GainCondition]]] = {}
     for ks in groups:
         r = reports[ks[0]]
         g = intervals[ks[0]][2]
@@ -187,7 +187,7 @@ def feasibility_warnings(m: Mission) -> list[str]:
             continue
         d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
         d[np.diag_indices(len(p))] = np.inf
-        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        i, j = map(int, np.unravel_index(int(np.argmin(d)), d.shape))
         dmin = float(d[i, j])
         if dmin < need:
             why = (f"the bodies ({2 * r:g} m across) overlap there" if dmin < 2 * r else
@@ -212,7 +212,7 @@ def feasibility_warnings(m: Mission) -> list[str]:
     if bad.any():
         robots = [int(i) for i in np.flatnonzero(bad.any(axis=0))]
         first = float(ts[np.flatnonzero(bad.any(axis=1))[0]])
-        k, i = np.unravel_index(int(np.argmin(clear)), clear.shape)
+        k, i = map(int, np.unravel_index(int(np.argmin(clear)), clear.shape))
         worst = float(clear[k, i])
         where = (f"{-worst:.3g} m outside the walls or inside an obstacle" if worst < 0 else
                  f"{worst:.3g} m from a wall or obstacle (the body's radius is {r:g} m)")
@@ -223,7 +223,7 @@ def feasibility_warnings(m: Mission) -> list[str]:
                    f"{where}")
     fast = speed > robot.max_wheel_speed * (1 + 1e-9)
     if fast.any():
-        k, i = np.unravel_index(int(np.argmax(speed)), speed.shape)
+        k, i = map(int, np.unravel_index(int(np.argmax(speed)), speed.shape))
         out.append(f"the reference asks robot {int(i)} for {float(speed[k, i]):.3g} m/s at {float(ts[k]):g} s "
                    f"(robots {_ids([int(j) for j in np.flatnonzero(fast.any(axis=0))])} above the limit in "
                    f"{100 * float(fast.any(axis=1).mean()):.0f} % of the mission, {step}); the wheels allow "

@@ -154,10 +154,10 @@ def parse(raw: Any, source: str = "") -> Mission:
     rec.done()
     plant = parse_plant(root.get("plant", None), "plant", n, dims)
     check_initial(plant, initial)
-    size = record_bytes(n, dims, ticks, record.estimates, plant.model)
+    size = record_bytes(n, dims, int(ticks), record.estimates, plant.model)  # finite here
     if size > MAX_RECORD_BYTES and not allow_large:
         field_ = "record.estimates" if record.estimates == "all" and record_bytes(
-            n, dims, ticks, "own", plant.model) <= MAX_RECORD_BYTES else _size_field(T)
+            n, dims, int(ticks), "own", plant.model) <= MAX_RECORD_BYTES else _size_field(T)
         raise MissionError(field_, f"{ticks} ticks x {n} robots would record about {_bytes(size)} "
                            f"(record.estimates: {record.estimates}), more than the {_bytes(MAX_RECORD_BYTES)} "
                            "a mission may record without 'allow_large: true'")

@@ -45,7 +45,7 @@ from runtime.runs import Run, load_run
 
 __all__ = ["FIGURES", "Event", "down_intervals", "gapped", "make_figures", "plot_run", "run_events"]
 
-FIGURES = ("paths.png", "estimation_error.png", "task_errors.png", "inputs.png", "formation.png",
+FIGURES: tuple[str, ...] = ("paths.png", "estimation_error.png", "task_errors.png", "inputs.png", "formation.png",
            "localization.png")
 
 _AXES = "xyz"

@@ -764,7 +764,7 @@ class Reference:
                     schema.join(schema.join(form.where, k), "heading"),
                     "'path' needs a centroid path of non-zero length whose tangent is never vertical",
                 )
-        cache = []
+        cache: list[Any] = []
         prev: np.ndarray | None = None
         for k, e in enumerate(form.entries):
             d = _readonly(np.ascontiguousarray(np.diff(e.offsets, axis=0)))

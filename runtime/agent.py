@@ -128,7 +128,8 @@ class StartMessage:
     def parse(payload: bytes, fleet: str, key: bytes | None = None, run: int | None = None) -> StartMessage:
         """The start in ``payload``; with ``run``, only that run's. Raises :class:`runtime.envelope.Reject`."""
         m = envelope.decode_control(payload, "start", fleet, key, run)
-        t0, sent, speed, stagger = m.get("t0_unix_ns"), m.get("sent_unix_ns"), m.get("speed"), m.get("stagger", 0.0)
+        fields: list[Any] = [m.get("t0_unix_ns"), m.get("sent_unix_ns"), m.get("speed"), m.get("stagger", 0.0)]
+        t0, sent, speed, stagger = fields
         if any(isinstance(v, bool) or not isinstance(v, int) for v in (t0, sent)) or \
                 any(isinstance(v, bool) or not isinstance(v, int | float) for v in (speed, stagger)) or \
                 not (math.isfinite(speed) and speed > 0) or not 0 <= stagger < 1:

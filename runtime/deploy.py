@@ -154,7 +154,7 @@ def fetch_mission(session: Any, fleet: str, *, sha256: str | None = None, key: b
                 continue
             text = m.get("yaml")
             digest = hashlib.sha256(text.encode()).hexdigest() if isinstance(text, str) else None
-            if digest is None or digest != m.get("sha256"):
+            if not isinstance(text, str) or digest is None or digest != m.get("sha256"):
                 problem = "a reply's mission does not match its hash"
                 continue
             if sha256 is not None and digest != sha256.lower():

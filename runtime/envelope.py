@@ -127,7 +127,8 @@ def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...]
     inc, seq, run, k = _int(m, "inc"), _int(m, "seq"), _int(m, "run"), _int(m, "k")
     if run < 0 or k < 0:
         raise Reject("malformed", "run or k is negative")
-    t, sent = m.get("t"), m.get("sent")
+    t: Any = m.get("t")
+    sent: Any = m.get("sent")
     for name, v in (("t", t), ("sent", sent)):
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise Reject("malformed", f"{name} is not a finite number")
@@ -140,7 +141,7 @@ def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...]
     arr = np.frombuffer(data, dtype=_F64LE).reshape(shape)
     if not np.isfinite(arr).all():
         raise Reject("nonfinite", f"from robot {src}")
-    return Envelope(fleet, src, inc, seq, float(t), arr.astype(np.float64, copy=False),  # type: ignore[arg-type]
+    return Envelope(fleet, src, inc, seq, float(t), arr.astype(np.float64, copy=False),
                     float(sent), k, run)
 
 

@@ -185,8 +185,17 @@ class RobotHost:
             "safe_stop": self.safe_stop,
             "sent": self.sent, "received": self.inbox.received, "accepted": self.inbox.accepted,
             "rejected": dict(self.inbox.rejected),
-            **({"faults": self.transport.link_stats()} if self.faulty else {}),
+            **self._fault_stats(),
         }
+
+    def link_stats(self) -> dict[str, dict[str, Any]]:
+        """The fault injector's counters per incoming link ({} when the transport injects none)."""
+        t = self.transport
+        return t.link_stats() if isinstance(t, FaultyTransport) else {}
+
+    def _fault_stats(self) -> dict[str, Any]:
+        """``{"faults": per-link counters}`` when the transport injects faults, else nothing."""
+        return {"faults": self.link_stats()} if self.faulty else {}
 
     def stats(self) -> dict[str, object]:
         return {
@@ -196,7 +205,7 @@ class RobotHost:
             "rejected": dict(self.inbox.rejected),
             "accepted_per_sender": {str(k): v for k, v in sorted(self.inbox.per_sender.items())},
             "expected_per_sender": {str(k): self.inbox.expected(k) for k in sorted(self.inbox.per_sender)},
-            **({"faults": self.transport.link_stats()} if self.faulty else {}),
+            **self._fault_stats(),
         }
 
     def close(self) -> None:

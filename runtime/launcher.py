@@ -702,7 +702,9 @@ class Launcher:
             data_lost = True
             problems.append(f"the run could not be merged: {summary['merge_error']}")
         robots = summary.get("robots", {})
-        nothing, unknown, short, slow = [], [], [], []
+        nothing: list[int] = []
+        unknown: list[int] = []
+        short, slow = [], []
         for i in range(m.n_robots) if started else ():
             r = robots.get(str(i), {})
             if not r.get("recorded"):

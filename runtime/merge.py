@@ -72,7 +72,8 @@ TOPOLOGY_TOPIC = "/fleet/topology"
 
 def topology_message(t: float, links: list[dict[str, Any] | None]) -> dict[str, Any]:
     """The graph in force and the graph actually used at t, from every robot's link record."""
-    edges, used = [], []
+    edges: list[Any] = []
+    used: list[Any] = []
     for i, rec in enumerate(links):
         if rec is None:
             continue
@@ -264,8 +265,9 @@ class Schedule:
         # up[i, k]: robot i is meant to tick (and publish) at tick k: not killed, not stalled.
         self.up = np.ones((mission.n_robots, n_ticks), dtype=bool)
         f = self.faults
-        for i in sorted({x.robot for x in f.faults}) if f is not None else ():
-            self.up[i] = [not (f.down(i, t) or f.stalled(i, t)) for t in times]
+        if f is not None:
+            for i in sorted({x.robot for x in f.faults}):
+                self.up[i] = [not (f.down(i, t) or f.stalled(i, t)) for t in times]
         # The graph index in force at each tick (a schedule, not positions).
         self._graph = np.array([mission.topology.index_at(t) for t in times], dtype=int)
 

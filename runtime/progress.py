@@ -18,7 +18,7 @@ import sys
 import time
 from collections.abc import Callable
 from types import TracebackType
-from typing import TextIO
+from typing import Any, TextIO
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -51,7 +51,7 @@ class LazyProgress:
         self._clock = clock
         self._start = clock()
         self._progress: Progress | None = None
-        self._task = None
+        self._task: Any = None  # rich.progress.TaskID once the bar is shown
         self._last = 0.0
         self._printed = False
         self._last_line: float | None = None
@@ -82,7 +82,7 @@ class LazyProgress:
             self._task = self._progress.add_task(self.description, total=self.total, info=info)
         if now - self._last >= 0.1 or done >= self.total:
             self._last = now
-            self._progress.update(self._task, completed=done, info=info)  # type: ignore[arg-type]
+            self._progress.update(self._task, completed=done, info=info)
 
     def _amount(self, done: float) -> str:
         if self.unit == "s":

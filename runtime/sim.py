@@ -167,7 +167,7 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
         "realtime_factor": mission.duration / wall if wall > 0 else None,
         "tick_wall_ms": {"mean": 1e3 * float(np.mean(tick_wall)), "max": 1e3 * float(np.max(tick_wall))},
         "robots": {str(h.robot_id): h.stats() for h in finished + live},
-        "network": network_summary(merge_link_stats([h.stats().get("faults", {}) for h in finished + live]),
+        "network": network_summary(merge_link_stats([h.link_stats() for h in finished + live]),
                                    getattr(mission, "network_faults", None), mission.duration),
     }
     if summarize:

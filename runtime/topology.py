@@ -179,7 +179,7 @@ def parse_schedule(raw: object, path: str, n: int, duration: float | None = None
                 raise MissionError(schema.join(schema.join(path, "cycle"), k),
                                    "expected a graph {edges | preset | proximity} without 'at'")
         ratio = duration / every
-        count = int(math.floor(ratio + 1e-9)) + 1 if ratio < MAX_GRAPHS else math.inf
+        count = int(math.floor(ratio + 1e-9)) + 1 if ratio < MAX_GRAPHS else MAX_GRAPHS + 1
         if count > MAX_GRAPHS:
             raise MissionError(schema.join(path, "every"), f"a cycle switching every {every:g} s over "
                                f"{duration:g} s is {ratio + 1:.3g} graphs, more than {MAX_GRAPHS}")

@@ -578,7 +578,7 @@ def _correct(pose: np.ndarray, cov: np.ndarray, obs: Lines,
     z, H = predicted
     m = match[sel]
     nu0 = (obs.rho[sel] - z[m, 0]).tolist()
-    nu1 = wrap(obs.alpha[sel] - z[m, 1]).tolist()
+    nu1 = np.asarray(wrap(obs.alpha[sel] - z[m, 1])).tolist()
     R = (obs.cov[sel] * params.inflation).reshape(-1, 4).tolist()
     # H_j's rows are (hx, hy, 0) and (0, 0, -1).
     hxy = H[m, 0, :2].tolist()

@@ -474,7 +474,7 @@ class AliveWatcher(Generic[T]):
     """
 
     def __init__(
-        self, session: zenoh.Session, key_prefix: str, *, parse: Callable[[str], T] = str
+        self, session: zenoh.Session, key_prefix: str, *, parse: Callable[[str], T] = str,  # type: ignore[assignment]
     ) -> None:
         prefix = key_prefix.rstrip("/")
         _check_key(prefix)
