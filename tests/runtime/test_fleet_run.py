@@ -57,6 +57,23 @@ def used_ages(run_dir: Path, n: int) -> np.ndarray:
     return np.asarray(ages)
 
 
+def fault_patterns(run_dir: Path, n: int) -> dict[tuple[str, int], dict[int, tuple[int, int, int, int]]]:
+    """(link ``"j->i"``, incarnation of robot i) -> {messages offered: (dropped for loss,
+    burst, partition, duplicated) among them}, from every ``/robot/<i>/link`` record."""
+    out: dict[tuple[str, int], dict[int, tuple[int, int, int, int]]] = {}
+    for i in range(n):
+        incarnation, last_sent = 0, -1
+        for _, _, m in read_messages(run_dir / "run.mcap", topics=[f"/robot/{i}/link"]):
+            if m["sent"] < last_sent:  # counters start again in a restarted robot
+                incarnation += 1
+            last_sent = m["sent"]
+            for link, st in (m.get("faults") or {}).items():
+                d = st["dropped"]
+                out.setdefault((link, incarnation), {})[st["offered"] - st["unparsed"]] = (
+                    d["loss"], d["burst"], d["partition"], st["duplicated"])
+    return out
+
+
 def test_run_converges_like_sim(tmp_path: Path) -> None:
     """Under fleet run every robot uses, at tick k, its neighbours' estimates for t_k when they
     arrived in time (the newest not after t_k), which is exactly what fleet sim does. So when
@@ -241,8 +258,11 @@ def test_two_fleets_on_one_hub_do_not_mix(tmp_path: Path) -> None:
 
 def test_faults_under_run_follow_the_same_seeded_pattern_as_sim(tmp_path: Path) -> None:
     """Loss, delay and duplication are decided per link from the mission seed, message by
-    message: real processes see the same pattern as the simulator (the last message of each
-    link may be missing in one of them: it is sent after the receiver's final tick)."""
+    message: the n-th message offered on link j->i (of one incarnation of robot i) gets the
+    same decision under fleet run as in the simulator. Both record every link's cumulative
+    counters at every tick, so wherever both runs sampled the same count n of offered
+    messages, the drops and duplicates among those n must be equal (which messages they
+    were, and when, may differ: a restart comes later under fleet run)."""
     net = {"loss": 0.3, "delay": {"mean": 0.1, "jitter": 0.05}, "duplicate": 0.05}
     path = mission_file(tmp_path, duration=45.0, name="e1faults", network=net,
                         faults=[{"at": 15, "kind": "kill", "robot": 3}, {"at": 20, "kind": "restart", "robot": 3}])
@@ -256,6 +276,18 @@ def test_faults_under_run_follow_the_same_seeded_pattern_as_sim(tmp_path: Path) 
     a, b = sim.summary["network"], run["network"]
     # A restart happens a little later under fleet run (a new process needs time to start),
     # which changes how many messages robot 3 sends; the fault decisions per message do not.
+    ps, pr = fault_patterns(tmp_path / "sim", 5), fault_patterns(out, 5)
+    assert sorted(ps) == sorted(pr)  # every link, before and after robot 3's restart
+    compared = drops = 0
+    for key, run_points in pr.items():
+        common = sorted(set(run_points) & set(ps[key]))
+        assert len(common) >= 0.9 * len(run_points) - 2, (key, len(common), len(run_points))
+        for n in common:
+            assert run_points[n] == ps[key][n], (key, n, run_points[n], ps[key][n])
+        compared += len(common)
+        drops += run_points[common[-1]][0] if common else 0
+    assert compared > 500
+    assert drops > 100  # loss 0.3: the comparison covers many drops
     assert abs(a["measured_loss"] - b["measured_loss"]) < 0.03
     assert abs(b["measured_loss"] - 0.3) < 4 * math.sqrt(0.3 * 0.7 / b["offered"])
     assert b["duplicated"] > 0

@@ -177,8 +177,10 @@ def exchange(robot1: ZenohTransport, robot2: ZenohTransport, *, rounds: int = 5,
              fleet: str = FLEET) -> tuple[list, list]:
     """robot-1 puts on est/2 (not its own), then on est/1; robot-2 listens to both.
 
-    Returns what robot-2 received on est/1 and on est/2 once every est/1 message
-    arrived (or after 3 s).
+    Returns what robot-2 received on est/1 and on est/2 once every est/1 message arrived
+    (an AssertionError if they do not within 10 s). No wait for what does not come is
+    needed: one session's messages arrive in the order it sent them, so each forged
+    message that gets through arrives before the own message sent after it.
     """
     own, other = robot2.subscribe(f"fleet/{fleet}/est/1"), robot2.subscribe(f"fleet/{fleet}/est/2")
     assert robot1.wait_matched(f"fleet/{fleet}/est/1", 3.0)
@@ -187,16 +189,13 @@ def exchange(robot1: ZenohTransport, robot2: ZenohTransport, *, rounds: int = 5,
     for k in range(rounds):
         robot1.publish(f"fleet/{fleet}/est/2", b"forged %d" % k)
         robot1.publish(f"fleet/{fleet}/est/1", b"own %d" % k)
-        time.sleep(0.01)
 
     def drained() -> bool:
         got_own.extend(own.drain())
-        got_other.extend(other.drain())
+        got_other.extend(other.drain())  # after own's: holds every forged one sent before them
         return len(got_own) >= rounds
 
-    holds_within(drained, 3.0)
-    time.sleep(0.05)
-    drained()
+    assert holds_within(drained, 10.0), f"robot-2 got {got_own} of {rounds} own messages"
     return got_own, got_other
 
 
@@ -533,15 +532,20 @@ def test_acl_mtls_control_messages_come_only_from_the_launcher(acl_mtls_hub: Hub
     r1, r2 = clients(acl_mtls_hub, mtls_spec(certs, "robot-1")), clients(acl_mtls_hub, mtls_spec(certs, "robot-2"))
     launcher = clients(acl_mtls_hub, mtls_spec(certs, "launcher"))
     start = r1.subscribe(f"fleet/{FLEET}/ctl/start")
+    # robot-2's own estimate, sent after its forgeries, fences them: one session's messages
+    # arrive in order, so once it is here every forged start that got through is too.
+    fence = r1.subscribe(f"fleet/{FLEET}/est/2")
     assert launcher.wait_matched(f"fleet/{FLEET}/ctl/start", 3.0)
+    assert r2.wait_matched(f"fleet/{FLEET}/est/2", 3.0)
     for k in range(3):
         r2.publish(f"fleet/{FLEET}/ctl/start", b"forged %d" % k)
         launcher.publish(f"fleet/{FLEET}/ctl/start", b"go %d" % k)
         acl_mtls_hub.session.put(f"fleet/{FLEET}/ctl/start", b"hub %d" % k)
-        time.sleep(0.01)
+    r2.publish(f"fleet/{FLEET}/est/2", b"fence")
     got: list[bytes] = []
-    assert holds_within(lambda: len(got.__iadd__(start.drain())) >= 6, 3.0)
-    time.sleep(0.05)
+    fenced: list[bytes] = []
+    assert holds_within(lambda: bool(fenced.__iadd__(fence.drain())), 10.0), "robot-2's fence never came"
+    assert holds_within(lambda: len(got.__iadd__(start.drain())) >= 6, 10.0), got
     got += start.drain()
     assert sorted(got) == sorted([b"go %d" % k for k in range(3)] + [b"hub %d" % k for k in range(3)])
 
