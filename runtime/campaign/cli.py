@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from runtime.campaign.execute import CampaignConfig, run_campaign
+from runtime.campaign.executors import EXECUTORS
 from runtime.campaign.spec import MODES
 
 
@@ -17,6 +18,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     c.add_argument("--out", type=Path, help="parent of the campaign directory (default runs)")
     c.add_argument("--jobs", type=int, help="sim cases in parallel (default: the number of CPUs)")
     c.add_argument("--mode", choices=MODES, help="override the campaign's mode")
+    c.add_argument("--executor", metavar="|".join(EXECUTORS),
+                   help="where sim cases run: local (default, a process pool of --jobs), dask (the "
+                        "cluster of --scheduler) or dask-local:N (N worker processes on loopback)")
+    c.add_argument("--scheduler", metavar="ADDR", help="the Dask scheduler for --executor dask, e.g. tcp://HOST:8786")
     c.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="show a progress bar (default: on a terminal)")
     return c
@@ -24,7 +29,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     res = run_campaign(CampaignConfig(campaign=args.campaign, out=args.out, jobs=args.jobs,
-                                      mode=args.mode, progress=args.progress))
+                                      mode=args.mode, progress=args.progress,
+                                      executor=args.executor, scheduler=args.scheduler))
     n, bad = len(res.outcomes), sum(not o.ok for o in res.outcomes)
     print(f"{res.campaign.name}: {n} cases ({n - bad} ok, {bad} failed) in {res.wall_time:.1f} s",
           flush=True)

@@ -29,6 +29,11 @@ class CampaignConfig:
     mode: str | None = None
     """Overrides the file's ``mode``."""
     progress: bool | None = None
+    executor: str | None = None
+    """Where sim cases run: ``local`` (default: a process pool of ``jobs``), ``dask`` (with
+    ``scheduler``) or ``dask-local:N`` (see :func:`runtime.campaign.executors.parse_executor`)."""
+    scheduler: str | None = None
+    """The Dask scheduler's address for ``executor="dask"``."""
     echo: TextIO | None = None
     """Where per-case failures are reported as they happen (default stderr)."""
 
@@ -85,6 +90,10 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
     jobs = cfg.jobs if cfg.jobs is not None else (os.cpu_count() or 1)
     if jobs < 1:
         raise FleetError(f"--jobs: expected an integer >= 1, got {jobs}")
+    where = executors.parse_executor(cfg.executor, cfg.scheduler)
+    if where.dask and camp.mode != "sim":
+        raise FleetError("--executor: mode run runs its cases here, one after the other; "
+                         "a Dask cluster runs sim cases only")
     prepared = prepare(camp)  # everything is validated before anything runs
     refs = prepare_references(camp, prepared)
     out_dir = Path(cfg.out if cfg.out is not None else "runs") / camp.name
@@ -97,8 +106,9 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
                       interval=0.0, delay=0.0) as bar:
         if bar.enabled and bar.plain:  # a pipe or a log: say what is coming, then one line per run
             workers = 1 if camp.mode == "run" else max(1, min(jobs, total))
+            at = where.describe() if where.dask else f"{workers} at a time"
             print(f"campaign {camp.name}: {total} runs ({len(prepared)} cases, {len(refs.runs)} references), "
-                  f"mode {camp.mode}, {workers} at a time", file=bar.stream, flush=True)
+                  f"mode {camp.mode}, {at}", file=bar.stream, flush=True)
 
         def done(case: Case, res: dict[str, Any]) -> None:
             o = Outcome(case, bool(res["ok"]), str(res.get("error", "")), float(res.get("wall", 0.0)))
@@ -118,7 +128,11 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
         for _, _, d in items:
             for stale in ("summary.json", "error.txt", "run.mcap"):  # left by an earlier run of this campaign
                 (d / stale).unlink(missing_ok=True)
-        if camp.mode == "sim":
+        if camp.mode == "sim" and where.dask:
+            from runtime.campaign.cluster import run_dask
+
+            run_dask(items, camp.source, where, done, out_dir)
+        elif camp.mode == "sim":
             executors.run_pool(items, camp.source, jobs, done)
         else:
             for item in items:

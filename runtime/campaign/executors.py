@@ -1,15 +1,18 @@
-"""Where a campaign's runs execute: sim cases on a pool of local processes (one case per
-task, a worker that dies takes only its own case down), and ``fleet run`` cases one
-after the other. Every task reports ``{"ok", "error", "wall"}`` and never raises for its
-case's own failure."""
+"""Where a campaign's runs execute: sim cases on a pool of local processes (the default:
+one case per task, a worker that dies takes only its own case down) or on a Dask
+cluster (:mod:`runtime.campaign.cluster`), and ``fleet run`` cases one after the other
+on this machine. Every task reports ``{"ok", "error", "wall"}`` and never raises for
+its case's own failure."""
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing
+import re
 import time
 import traceback
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +23,50 @@ Job = tuple[Case, dict[str, Any], Path]
 """A case, its mission mapping and its run directory."""
 Done = Callable[[Case, dict[str, Any]], None]
 """Called with each case's result as it finishes."""
+
+EXECUTORS = ("local", "dask", "dask-local:N")
+_DASK_LOCAL = re.compile(r"^dask-local:(\d+)$")
+
+
+@dataclass(frozen=True)
+class ExecutorSpec:
+    """Where sim cases run: ``local`` (a process pool here), ``dask`` (the scheduler at
+    ``scheduler``) or ``dask-local:N`` (a Dask cluster of N processes on loopback)."""
+
+    kind: str = "local"
+    scheduler: str | None = None
+    local_workers: int | None = None
+    connect_timeout: float = 30.0
+
+    @property
+    def dask(self) -> bool:
+        return self.kind == "dask"
+
+    def describe(self) -> str:
+        if self.local_workers is not None:
+            return f"on a local Dask cluster of {self.local_workers} workers"
+        return f"on the Dask scheduler {self.scheduler}" if self.dask else "here"
+
+
+def parse_executor(text: str | None, scheduler: str | None) -> ExecutorSpec:
+    """``--executor`` and ``--scheduler``; FleetError naming the option when they do not fit."""
+    text = "local" if text is None else text
+    if text == "local":
+        if scheduler is not None:
+            raise FleetError("--scheduler: only with --executor dask")
+        return ExecutorSpec()
+    if text == "dask":
+        if not scheduler:
+            raise FleetError("--scheduler: --executor dask needs the scheduler's address, e.g. tcp://HOST:8786")
+        return ExecutorSpec("dask", scheduler=scheduler)
+    m = _DASK_LOCAL.match(text)
+    if m is not None:
+        if scheduler is not None:
+            raise FleetError("--scheduler: not with --executor dask-local:N, which starts its own")
+        if int(m.group(1)) < 1:
+            raise FleetError(f"--executor: dask-local:N needs N >= 1, got {text!r}")
+        return ExecutorSpec("dask", local_workers=int(m.group(1)))
+    raise FleetError(f"--executor: expected one of {' | '.join(EXECUTORS)}, got {text!r}")
 
 
 def sim_case(raw: dict[str, Any], source: str, run_dir: str) -> dict[str, Any]:
