@@ -10,8 +10,9 @@ field no parser reads.
 
 from __future__ import annotations
 
+from robots.plants import spec
 from runtime import fields as _runtime_fields  # noqa: F401  (topology, network, faults)
-from runtime.schema import ALIASES, REQUIRED, Text, doc_section, document
+from runtime.schema import ALIASES, REQUIRED, Choice, Text, doc_section, document, document_model
 from runtime.schema import Field as F
 
 R = REQUIRED
@@ -157,52 +158,14 @@ document(
 )
 
 doc_section("plant", "`plant:`", order=110)
-U = "model: unicycle"
-S = "model: single_integrator"
 document(
-    F("plant.model", "`single_integrator` \\| `unicycle`", "single_integrator", "the simulated robot: "
+    F("plant.model", Choice(spec.MODELS).text, spec.DEFAULT_MODEL, "the simulated robot: "
       "`single_integrator` is x_dot = u (eq. 1), integrated exactly over each held command; `unicycle` is a "
       "Khepera III with laser, EKF localization and avoidance ([plants.md](plants.md)); the other fields depend "
       "on it"),
-    F("plant.localization_noise", "number >= 0", 0, "sigma of Gaussian noise on each measured position component",
-      "m", when=S),
-    F("plant.velocity_noise", "number >= 0", 0, "sigma of a Gaussian velocity disturbance held over each command",
-      "m/s", when=S),
-    F("plant.arena", "`room1` \\| `corridor20`", R, "the arena: walls the laser sees and the map it is matched "
-      "against ([plants.md](plants.md)); robots.dims must be 2", when=U),
-    F("plant.initial_heading_deg", "number, or a list of N", 90, "initial heading of every robot / of each robot, "
-      "from +x counter-clockwise", "deg", when=U),
-    F("plant.localization", "mapping", Text("`{}`: the defaults below"), "the EKF localization", when=U),
-    F("plant.localization.noise", "number >= 0", 0, "sigma of extra white noise added to each reported estimate "
-      "(a stress knob; the EKF's own error is already there)", "m", when=U),
-    F("plant.localization.initial_error", "number >= 0", 0.02, "sigma of the initial estimate's position error "
-      "(drawn once; also the initial covariance)", "m", when=U),
-    F("plant.localization.initial_heading_error_deg", "number in [0, 180]", 2, "sigma of the initial heading "
-      "error", "deg", when=U),
-    F("plant.localization.map_error", "mapping", Text("absent (the exact map)"), "the map the robots believe: the "
-      "arena rotated by `rotate_deg` about its centre, then shifted by `shift`", when=U),
-    F("plant.localization.map_error.shift", "2-vector", [0, 0], "shift of the believed map", "m", when=U),
-    F("plant.localization.map_error.rotate_deg", "number in [-180, 180]", 0, "rotation of the believed map about "
-      "the arena's centre", "deg", when=U),
-    F("plant.localization.beam_stride", "integer in [1, 16]", 1, "simulate and use every k-th laser beam only "
-      "(same field of view): faster, less accurate ([plants.md](plants.md))", when=U),
-    F("plant.localization.min_travel", "number >= 0", 0.002, "an EKF correction waits until the wheels have "
-      "travelled this far (both wheels summed) since the last one, as AMCL's `update_min_d`: a robot that has "
-      "not moved learns nothing new from the same view", "m", when=U),
-    F("plant.laser", "mapping", Text("`{}`: the defaults below"), "the laser (a Hokuyo URG-04LX)", when=U),
-    F("plant.laser.period", "number >= 0.01", 0.1, "time between scans (simulated time); the plant scans at most "
-      "once per 10 ms integration step", "s", when=U),
-    F("plant.laser.noise_scale", "number >= 0", 1, "multiplies the range noise model", when=U),
-    F("plant.avoidance", "mapping, `true` or `false`", True, "reactive collision avoidance: `false` turns it off, "
-      "`true` takes the defaults", when=U),
-    F("plant.avoidance.distance", "number > 0", 0.10, "activation clearance from the robot's edge", "m", when=U),
-    F("plant.avoidance.gain", "number >= 0", 0.2, "largest push away from an obstacle", "m/s", when=U),
-    F("plant.odometry", "mapping", Text("`{}`: the defaults below"), "wheel odometry errors", when=U),
-    F("plant.odometry.noise", "number >= 0", 0.005, "sigma of a wheel's travelled-distance error after 1 m "
-      "(random walk: grows with the square root of the distance)", "m per sqrt(m)", when=U),
-    F("plant.odometry.slip", "number in [0, 0.5]", 0.005, "sigma of each wheel's fixed scale error (tyre "
-      "compression, steady slip), drawn once per robot", when=U),
 )
+for _plant in spec.PLANTS:  # each plant model's own fields, from its class
+    document_model(_plant, "plant", when=f"model: {_plant.model_fields['model'].default}", skip={"model"})
 
 doc_section("record", "`record:`", order=120)
 document(

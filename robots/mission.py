@@ -42,10 +42,9 @@ MAX_FAULTS = 1000
 of 1000 stalls takes about 5 s; its cost grows with the square of the count)."""
 # Recording cost, measured with fleet sim (docs/missions.md): about 1000 bytes per robot
 # and tick (its state, the fleet metrics and reference, its link counters), 20 bytes per
-# recorded estimate value, and about 800 more per robot and tick with a unicycle plant.
+# recorded estimate value, and the plant's own (UnicycleSpec.record_bytes_per_tick: about 800).
 _BYTES_PER_ROBOT_TICK = 1000
 _BYTES_PER_VALUE = 20
-_BYTES_PER_UNICYCLE_TICK = 800
 OBSERVER_INIT = ("zero", "own_position")
 RECORD_ESTIMATES = ("all", "own", "none")
 
@@ -85,12 +84,13 @@ class Mission:
     @property
     def needs_truth(self) -> bool:
         """The plants' sensors see the other robots (the laser): share true poses."""
-        return self.plant.model == "unicycle"
+        return self.plant.needs_truth
 
     @property
     def record_bytes(self) -> float:
         """Estimated size of the run's recording [bytes] (see :func:`record_bytes`)."""
-        return record_bytes(self.n_robots, self.dims, self.n_ticks, self.record.estimates, self.plant.model)
+        return record_bytes(self.n_robots, self.dims, self.n_ticks, self.record.estimates,
+                            self.plant.record_bytes_per_tick)
 
     @property
     def payload_shape(self) -> tuple[int, ...]:
@@ -154,10 +154,10 @@ def parse(raw: Any, source: str = "") -> Mission:
     rec.done()
     plant = parse_plant(root.get("plant", None), "plant", n, dims)
     check_initial(plant, initial)
-    size = record_bytes(n, dims, ticks, record.estimates, plant.model)
+    size = record_bytes(n, dims, ticks, record.estimates, plant.record_bytes_per_tick)
     if size > MAX_RECORD_BYTES and not allow_large:
         field_ = "record.estimates" if record.estimates == "all" and record_bytes(
-            n, dims, ticks, "own", plant.model) <= MAX_RECORD_BYTES else _size_field(T)
+            n, dims, ticks, "own", plant.record_bytes_per_tick) <= MAX_RECORD_BYTES else _size_field(T)
         raise MissionError(field_, f"{ticks} ticks x {n} robots would record about {_bytes(size)} "
                            f"(record.estimates: {record.estimates}), more than the {_bytes(MAX_RECORD_BYTES)} "
                            "a mission may record without 'allow_large: true'")
@@ -254,12 +254,13 @@ def _robot_count(robots: schema.Section) -> int:
     return n
 
 
-def record_bytes(n: int, dims: int, ticks: int, estimates: str, plant_model: str) -> float:
-    """Estimated size of a run's recording (run.mcap) [bytes]; see the constants above."""
+def record_bytes(n: int, dims: int, ticks: int, estimates: str, plant_bytes: int = 0) -> float:
+    """Estimated size of a run's recording (run.mcap) [bytes]; see the constants above.
+
+    ``plant_bytes``: the plant's own records per robot and tick (``record_bytes_per_tick``).
+    """
     per_robot = _BYTES_PER_ROBOT_TICK + (_BYTES_PER_VALUE * n * dims if estimates == "all" else 0)
-    if plant_model == "unicycle":
-        per_robot += _BYTES_PER_UNICYCLE_TICK
-    return float(ticks) * n * per_robot
+    return float(ticks) * n * (per_robot + plant_bytes)
 
 
 def _size_field(T: float) -> str:

@@ -1,9 +1,28 @@
-"""Small validation toolkit for mission files.
+"""Validation toolkit for mission files.
 
-Missions load into frozen dataclasses; every check raises
-:class:`~runtime.errors.MissionError` naming the field path, what was expected
-and what was found, e.g. ``robots.count: expected an integer >= 1, got -3``.
+Every check raises :class:`~runtime.errors.MissionError` naming the field path, what was
+expected and what was found, e.g. ``robots.count: expected an integer >= 1, got -3``.
 Unknown keys are errors.
+
+Two ways to read a section:
+
+- a :class:`Model` (pydantic v2): the section's fields, types, bounds, defaults and docs are
+  declared once as a class; :func:`validate` turns a mapping into a frozen instance and the
+  first pydantic error into today's one-line message; :func:`document_model` declares its
+  fields in the registry below, so docs/missions.md is generated from the class itself.
+  Variants (``plant: {model: ...}``) are a discriminated union (:func:`keyed_union`).
+- a :class:`Section` (hand-written parsers of the runtime's sections: topology, network,
+  faults, and the references).
+
+Why pydantic v2 and not msgspec: the messages. pydantic reports each error as data (the
+location as a tuple, the error type, the input, our own context), so the one-line
+``field path: expected ..., got ...`` message of every existing check is rebuilt exactly,
+the unknown-field error keeps its ``known here`` list, and discriminated unions
+(``Discriminator``/``Tag``) take a callable that supplies a default variant. msgspec is
+faster, but reports one preformatted string (``Expected `int`, got `str` - at `$.robots.count```)
+whose wording and path syntax we would have to parse back; mission validation takes
+milliseconds either way. pydantic also gives frozen, comparable instances and ``model_dump``
+for the resolved mission.
 """
 
 from __future__ import annotations
@@ -13,9 +32,13 @@ import functools
 import math
 import re
 import reprlib
+import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
+
+import pydantic
+from pydantic_core import PydanticCustomError, PydanticUndefined, core_schema
 
 from runtime.errors import MissionError
 
@@ -357,3 +380,336 @@ def increasing(times: Iterable[float], path: str, key: str = "at") -> None:
         if t <= last:
             raise MissionError(join(join(path, k), key), f"times must increase (got {t:g} after {last:g})")
         last = t
+
+
+
+# ----------------------------------------------------------------------------- pydantic models
+#
+# A field's type is a plain Python annotation plus one of the checks below as metadata
+# (``Annotated[float, Num(lo=0.0)]``): the check is the same function a Section uses, so the
+# message is the same, and it describes itself for the generated reference (``number >= 0``).
+
+
+def _err(message: str, at: Sequence[str | int] = ()) -> PydanticCustomError:
+    """A pydantic error carrying our message; ``at``: keys below the failing location."""
+    return PydanticCustomError("fleet", "{message}", {"message": message, "at": tuple(at)})
+
+
+class Check:
+    """Metadata of an ``Annotated`` field: validates with ``check`` (no coercion), documents as ``text``."""
+
+    text = "value"
+
+    def check(self, value: Any) -> Any:  # pragma: no cover - overridden
+        return value
+
+    def _run(self, value: Any) -> Any:
+        try:
+            return self.check(value)
+        except MissionError as exc:
+            raise _err(exc.message, _segments(exc.path)) from None
+
+    def __get_pydantic_core_schema__(self, source: Any, handler: Any) -> core_schema.CoreSchema:
+        return core_schema.no_info_plain_validator_function(self._run)
+
+
+def _segments(path: str) -> tuple[str | int, ...]:
+    """``a.b[2]`` -> ``('a', 'b', 2)`` (the path a check names below its own field)."""
+    out: list[str | int] = []
+    for part in re.findall(r"[^.\[\]]+|\[\d+\]", path):
+        out.append(int(part[1:-1]) if part.startswith("[") else part)
+    return tuple(out)
+
+
+def _bounds(kind: str, lo: float | None, hi: float | None, lo_open: bool) -> str:
+    if lo is not None and hi is not None:
+        return f"{kind} in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+    if lo is not None:
+        return f"{kind} {'>' if lo_open else '>='} {lo:g}"
+    if hi is not None:
+        return f"{kind} <= {hi:g}"
+    return kind
+
+
+@dataclass(frozen=True)
+class Num(Check):
+    """A finite number (an int is read as a float), optionally bounded."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    nullable: bool = False
+
+    @property
+    def text(self) -> str:  # type: ignore[override]
+        return _bounds("number", self.lo, self.hi, self.lo_open) + (" or `null`" if self.nullable else "")
+
+    def check(self, value: Any) -> Any:
+        if value is None and self.nullable:
+            return None
+        return number(value, "", lo=self.lo, hi=self.hi, lo_open=self.lo_open)
+
+
+@dataclass(frozen=True)
+class Int(Check):
+    lo: int | None = None
+    hi: int | None = None
+
+    @property
+    def text(self) -> str:  # type: ignore[override]
+        return _bounds("integer", self.lo, self.hi, False)
+
+    def check(self, value: Any) -> Any:
+        return integer(value, "", lo=self.lo, hi=self.hi)
+
+
+@dataclass(frozen=True)
+class Bool(Check):
+    text = "true or false"
+
+    def check(self, value: Any) -> Any:
+        if not isinstance(value, bool):
+            raise fail("", "true or false", value)
+        return value
+
+
+@dataclass(frozen=True)
+class Choice(Check):
+    options: tuple[str, ...] = ()
+
+    @property
+    def text(self) -> str:  # type: ignore[override]
+        return " \\| ".join(f"`{o}`" for o in self.options)
+
+    def check(self, value: Any) -> Any:
+        if not isinstance(value, str) or value not in self.options:
+            raise fail("", "one of " + " | ".join(self.options), value)
+        return value
+
+
+@dataclass(frozen=True)
+class Name(Check):
+    text = "name"
+
+    def check(self, value: Any) -> Any:
+        return safe_name(value, "")
+
+
+@dataclass(frozen=True)
+class Str(Check):
+    text = "string"
+
+    def check(self, value: Any) -> Any:
+        if not isinstance(value, str) or not value:
+            raise fail("", "a non-empty string", value)
+        return value
+
+
+@dataclass(frozen=True)
+class Vec(Check):
+    """A list of ``dims`` finite numbers, read as a tuple."""
+
+    dims: int = 2
+
+    @property
+    def text(self) -> str:  # type: ignore[override]
+        return f"{self.dims}-vector"
+
+    def check(self, value: Any) -> Any:
+        return vector(value, "", self.dims)
+
+
+@dataclass(frozen=True)
+class Raw(Check):
+    """Any value, read later by a hand-written parser (the runtime's sections, the references)."""
+
+    text = "mapping"
+
+    def check(self, value: Any) -> Any:
+        return value
+
+
+class Model(pydantic.BaseModel):
+    """A mission section: frozen, unknown keys refused with the keys known here.
+
+    ``None`` reads as ``{}`` (``localization: null`` is the defaults). ``hints`` gives the
+    message for a key that belongs to another variant (``only model: unicycle takes this field``).
+    """
+
+    model_config = pydantic.ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True,
+                                       protected_namespaces=())
+    hints: ClassVar[dict[str, str]] = {}
+
+    @pydantic.model_validator(mode="wrap")
+    @classmethod
+    def _mapping(cls, value: Any, handler: Any) -> Any:
+        if isinstance(value, cls):
+            return value
+        if value is None:
+            value = {}
+        if not isinstance(value, Mapping):
+            raise _err(f"expected a mapping, got {show(value)}")
+        known = {f.alias or name for name, f in cls.model_fields.items()}
+        for key in value:
+            if key not in known:
+                hint = cls.hints.get(key) if isinstance(key, str) else None
+                raise _err(hint or "unknown field" + (f" (known here: {', '.join(sorted(known))})"
+                                                      if known else ""), (str(key),))
+        return handler(dict(value))
+
+    def resolved(self) -> dict[str, Any]:
+        """The section with every default filled in, as plain YAML-able data (itself a valid section)."""
+        return _plain(self.model_dump(mode="python", by_alias=True))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+_UNIONS: dict[str, tuple[str, tuple[str, ...]]] = {}
+"""Discriminator name -> (its key, its tags), to name the key in an unknown-variant error."""
+
+
+def keyed_union(key: str, default: str, *variants: type[Model]) -> Any:
+    """A union of models told apart by ``key`` (absent: ``default``): ``plant: {model: unicycle, ...}``.
+
+    Each variant declares ``key`` as a ``Literal`` of its one tag.
+    """
+    tags = {}
+    for cls in variants:
+        (tag,) = typing.get_args(cls.model_fields[key].annotation)
+        tags[tag] = cls
+
+    def pick(value: Any) -> str | None:
+        if isinstance(value, Model):
+            return f"<{getattr(value, key)}>"
+        if value is None:
+            return f"<{default}>"
+        if isinstance(value, Mapping):
+            tag = value.get(key, default)
+            return f"<{tag}>" if isinstance(tag, str) else "<?>"
+        return None
+
+    pick.__name__ = f"by_{key}_{'_'.join(tags)}"
+    _UNIONS[f"{pick.__name__}()"] = (key, tuple(tags))
+    members = tuple(typing.Annotated[cls, pydantic.Tag(f"<{tag}>")] for tag, cls in tags.items())
+    return typing.Annotated[typing.Union[members], pydantic.Discriminator(pick)]  # noqa: UP007
+
+
+def _mission_error(exc: pydantic.ValidationError, path: str) -> MissionError:
+    e = exc.errors(include_url=False)[0]
+    loc: list[str | int] = [seg for seg in e["loc"] if not (isinstance(seg, str) and seg.startswith("<"))]
+    kind, ctx, got = e["type"], e.get("ctx") or {}, e.get("input")
+    if kind == "fleet":
+        loc += list(ctx.get("at", ()))
+        message = str(ctx["message"])
+    elif kind == "missing":
+        message = "required field is missing"
+    elif kind == "union_tag_invalid" and ctx.get("discriminator") in _UNIONS:
+        key, tags = _UNIONS[ctx["discriminator"]]
+        loc.append(key)
+        message = f"expected one of {' | '.join(tags)}, got {show(got.get(key) if isinstance(got, Mapping) else got)}"
+    elif kind in ("union_tag_not_found", "model_type", "dict_type", "model_attributes_type"):
+        message = f"expected a mapping, got {show(got)}"
+    else:  # a pydantic check of its own (none is used today): its words
+        message = f"expected {e['msg'][0].lower() + e['msg'][1:]}, got {show(got)}"
+    out = path
+    for seg in loc:
+        out = join(out, seg)
+    return MissionError(out, message)
+
+
+@functools.cache
+def _adapter(tp: Any) -> pydantic.TypeAdapter[Any]:
+    return pydantic.TypeAdapter(tp)
+
+
+def validate(tp: Any, raw: Any, path: str, **context: Any) -> Any:
+    """``raw`` as an instance of ``tp`` (a :class:`Model` or a union of them), or MissionError
+    naming the first field that is wrong.
+
+    ``context`` reaches the models' validators (``info.context``): e.g. ``n_robots``.
+    """
+    try:
+        if isinstance(tp, type) and issubclass(tp, Model):
+            out = tp.model_validate(raw, context=context)
+        else:
+            out = _adapter(tp).validate_python(raw, context=context)
+    except pydantic.ValidationError as exc:
+        raise _mission_error(exc, path) from None
+    _note_read(out, path)
+    return out
+
+
+def _note_read(value: Any, path: str) -> None:
+    """Every field of a validated model counts as read (tests/runtime/test_docs_schema.py)."""
+    if isinstance(value, Model):
+        for name, f in type(value).model_fields.items():
+            p = join(path, f.alias or name)
+            PARSED.add(normalise(p))
+            _note_read(getattr(value, name), p)
+    elif isinstance(value, list | tuple):
+        for k, item in enumerate(value):
+            if isinstance(item, Model):
+                _note_read(item, join(path, k))
+
+
+def fld(default: Any = PydanticUndefined, doc: str = "", unit: str = "", *, type: str = "",
+        shown: Text | None = None, alias: str | None = None, factory: Callable[[], Any] | None = None) -> Any:
+    """A documented model field: its default (written here only), its meaning and unit.
+
+    ``type`` overrides the type text the field's check gives; ``shown`` is the default as the
+    reference states it when it is computed or a whole section (``Text("`{}`: the defaults below")``).
+    """
+    extra = {"unit": unit, "type": type, "shown": shown}
+    if factory is not None:
+        return pydantic.Field(default_factory=factory, description=doc, alias=alias, json_schema_extra=extra)
+    return pydantic.Field(default, description=doc, alias=alias, json_schema_extra=extra)
+
+
+def _extra(f: Any) -> dict[str, Any]:
+    return f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
+
+
+def _type_text(f: Any) -> str:
+    for m in f.metadata:
+        if isinstance(m, Check):
+            return m.text
+    return "mapping"
+
+
+def _models_in(annotation: Any) -> list[type[Model]]:
+    """The model classes a field's annotation holds (``X``, ``X | None``, ``Annotated[X, ...]``)."""
+    if isinstance(annotation, type) and issubclass(annotation, Model):
+        return [annotation]
+    out: list[type[Model]] = []
+    for arg in typing.get_args(annotation):
+        out += _models_in(arg)
+    return out
+
+
+def document_model(cls: type[Model], path: str, *, when: str = "", skip: Iterable[str] = ()) -> None:
+    """Declare every field of ``cls`` (read at ``path``) and of its sub-models in the registry."""
+    skip = set(skip)
+    for name, f in cls.model_fields.items():
+        key = f.alias or name
+        if key in skip:
+            continue
+        p = join(path, key)
+        extra = _extra(f)
+        if extra.get("shown") is not None:
+            default: Any = extra["shown"]
+        elif f.is_required():
+            default = REQUIRED
+        else:
+            default = f.get_default(call_default_factory=True)
+            if isinstance(default, tuple):
+                default = list(default)
+        document(Field(p, extra.get("type") or _type_text(f), default, f.description or "",
+                       extra.get("unit", ""), when))
+        for sub in _models_in(f.annotation):
+            document_model(sub, p, when=when)

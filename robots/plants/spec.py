@@ -1,9 +1,11 @@
 """The mission's ``plant:`` section: which simulated robot each agent drives, and how to build it.
 
-:func:`parse_plant` validates the section into a frozen :class:`PlantSpec` (unknown
-keys are errors; every error names the field path, the expectation and the value);
-:func:`make_world` and :func:`make_plant` build the shared world and one robot's
-plant from it. Every field and default is documented in docs/plants.md.
+One class per plant model, told apart by ``model`` (a discriminated union,
+:data:`PlantSpec`): each declares its fields, bounds, defaults and docs once (the reference
+in docs/missions.md is generated from them, robots/fields.py) and builds its own plant
+(:meth:`make_world`, :meth:`make_plant`, :meth:`check_initial`). Defaults the plant itself
+owns (the laser's period, the avoidance and odometry parameters) are read from it, not
+written again. Adding a plant is one class here, added to :data:`PLANTS`.
 
 ```yaml
 plant:
@@ -24,13 +26,14 @@ The single integrator keeps its fields: ``{model: single_integrator, localizatio
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
-from typing import Any
+from dataclasses import replace
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
+import pydantic
 
 from robots.arenas import ARENAS, Arena, map_with_error
-from robots.plants.avoidance import AvoidanceParams
+from robots.plants.avoidance import AVOIDANCE, AvoidanceParams
 from robots.plants.integrator import SingleIntegrator
 from robots.plants.laser import URG04LX
 from robots.plants.unicycle import KheperaIII, OdometryNoise, Unicycle
@@ -38,187 +41,234 @@ from robots.plants.world import World
 from runtime import schema
 from runtime.errors import MissionError
 from runtime.plant import Plant
+from runtime.schema import Choice, Model, Num, Text, Vec, fld
 
 MIN_LASER_PERIOD = KheperaIII.fine_step
 """Shortest ``plant.laser.period`` [s]: the plant scans at most once per integration step."""
 
-MODELS = ("single_integrator", "unicycle")
-_UNICYCLE_ONLY = ("initial_heading_deg", "arena", "localization", "laser", "avoidance", "odometry")
+DEFAULTS = Text("`{}`: the defaults below")
 
 
-@dataclass(frozen=True)
-class MapErrorSpec:
+class _Plant(Model):
+    """What every plant model offers the mission."""
+
+    needs_truth: ClassVar[bool] = False
+    """The plant's sensors see the other robots: the hosts share true poses."""
+    record_bytes_per_tick: ClassVar[int] = 0
+    """Extra recording per robot and tick [bytes] (its truth and sensor records)."""
+
+    def make_world(self, n_robots: int) -> World | None:
+        """The world the plants share (None when the plant senses nothing)."""
+        return None
+
+    def make_plant(self, robot_id: int, initial_position: np.ndarray, world: World | None,
+                   rng: np.random.Generator, heading: float | None = None) -> Plant:
+        raise NotImplementedError
+
+    def check_initial(self, initial: np.ndarray, path: str = "robots.initial") -> None:
+        """Reject initial positions (N, n) [m] the plant cannot start from."""
+
+
+class SingleIntegratorSpec(_Plant):
+    """x_dot = u (eq. 1)."""
+
+    hints: ClassVar[dict[str, str]] = {
+        k: "only model: unicycle takes this field"
+        for k in ("initial_heading_deg", "arena", "localization", "laser", "avoidance", "odometry")}
+
+    model: Literal["single_integrator"] = "single_integrator"
+    localization_noise: Annotated[float, Num(lo=0.0)] = fld(
+        0.0, "sigma of Gaussian noise on each measured position component", "m")
+    velocity_noise: Annotated[float, Num(lo=0.0)] = fld(
+        0.0, "sigma of a Gaussian velocity disturbance held over each command", "m/s")
+
+    def make_plant(self, robot_id: int, initial_position: np.ndarray, world: World | None,
+                   rng: np.random.Generator, heading: float | None = None) -> Plant:
+        return SingleIntegrator(initial_position, noise=self.localization_noise,
+                                velocity_noise=self.velocity_noise, rng=rng)
+
+
+class MapErrorSpec(Model):
     """The believed map: the arena rotated by rotate_deg [deg] about its centre, then shifted [m]."""
 
-    shift: tuple[float, float] = (0.0, 0.0)
-    rotate_deg: float = 0.0
+    shift: Annotated[tuple[float, float], Vec(2)] = fld((0.0, 0.0), "shift of the believed map", "m")
+    rotate_deg: Annotated[float, Num(lo=-180.0, hi=180.0)] = fld(
+        0.0, "rotation of the believed map about the arena's centre", "deg")
 
 
-@dataclass(frozen=True)
-class LocalizationSpec:
-    """noise: sigma [m] of white noise added to each reported estimate; initial_error [m]
-    and initial_heading_error_deg [deg]: sigmas of the initial estimate's error (also its
-    initial covariance); map_error: None for the exact map."""
-
-    noise: float = 0.0
-    initial_error: float = 0.02
-    initial_heading_error_deg: float = 2.0
-    map_error: MapErrorSpec | None = None
-    beam_stride: int = 1
-    min_travel: float = 0.002
-
-
-@dataclass(frozen=True)
-class LaserSpec:
-    """period [s] between scans (of simulated time); noise_scale multiplies the range noise."""
-
-    period: float = URG04LX.period
-    noise_scale: float = 1.0
+class LocalizationSpec(Model):
+    noise: Annotated[float, Num(lo=0.0)] = fld(
+        0.0, "sigma of extra white noise added to each reported estimate (a stress knob; the EKF's own error "
+        "is already there)", "m")
+    initial_error: Annotated[float, Num(lo=0.0)] = fld(
+        0.02, "sigma of the initial estimate's position error (drawn once; also the initial covariance)", "m")
+    initial_heading_error_deg: Annotated[float, Num(lo=0.0, hi=180.0)] = fld(
+        2.0, "sigma of the initial heading error", "deg")
+    map_error: MapErrorSpec | None = fld(
+        None, "the map the robots believe: the arena rotated by `rotate_deg` about its centre, then shifted by "
+        "`shift`", type="mapping", shown=Text("absent (the exact map)"))
+    beam_stride: Annotated[int, schema.Int(lo=1, hi=16)] = fld(
+        1, "simulate and use every k-th laser beam only (same field of view): faster, less accurate "
+        "([plants.md](plants.md))")
+    min_travel: Annotated[float, Num(lo=0.0)] = fld(
+        0.002, "an EKF correction waits until the wheels have travelled this far (both wheels summed) since the "
+        "last one, as AMCL's `update_min_d`: a robot that has not moved learns nothing new from the same view", "m")
 
 
-@dataclass(frozen=True)
-class PlantSpec:
-    """The validated ``plant:`` section.
+class LaserSpec(Model):
+    period: Annotated[float, Num(lo=MIN_LASER_PERIOD)] = fld(
+        URG04LX.period, "time between scans (simulated time); the plant scans at most once per 10 ms integration "
+        "step", "s")
+    noise_scale: Annotated[float, Num(lo=0.0)] = fld(URG04LX.noise_scale, "multiplies the range noise model")
 
-    model: "single_integrator" (fields: localization_noise [m], velocity_noise [m/s]) or
-    "unicycle" (every other field). initial_heading_deg: (N,) per-robot headings [deg].
-    """
 
-    model: str = "single_integrator"
-    localization_noise: float = 0.0
-    velocity_noise: float = 0.0
-    initial_heading_deg: tuple[float, ...] = ()
-    arena: str = ""
-    localization: LocalizationSpec = field(default_factory=LocalizationSpec)
-    laser: LaserSpec = field(default_factory=LaserSpec)
-    avoidance: AvoidanceParams | None = field(default_factory=AvoidanceParams)
-    odometry: OdometryNoise = field(default_factory=OdometryNoise)
+class AvoidanceSpec(Model):
+    distance: Annotated[float, Num(lo=0.0, lo_open=True)] = fld(
+        AVOIDANCE.distance, "activation clearance from the robot's edge", "m")
+    gain: Annotated[float, Num(lo=0.0)] = fld(AVOIDANCE.gain, "largest push away from an obstacle", "m/s")
 
-    def resolved(self) -> dict[str, Any]:
-        """The section with every default filled in (itself a valid section)."""
-        if self.model == "single_integrator":
-            return {"model": self.model, "localization_noise": self.localization_noise,
-                    "velocity_noise": self.velocity_noise}
+    def params(self) -> AvoidanceParams:
+        return replace(AVOIDANCE, distance=self.distance, gain=self.gain)
+
+
+_ODOMETRY = OdometryNoise()
+
+
+class OdometrySpec(Model):
+    noise: Annotated[float, Num(lo=0.0)] = fld(
+        _ODOMETRY.noise, "sigma of a wheel's travelled-distance error after 1 m (random walk: grows with the square "
+        "root of the distance)", "m per sqrt(m)")
+    slip: Annotated[float, Num(lo=0.0, hi=0.5)] = fld(
+        _ODOMETRY.slip, "sigma of each wheel's fixed scale error (tyre compression, steady slip), drawn once per "
+        "robot")
+
+    def params(self) -> OdometryNoise:
+        return OdometryNoise(noise=self.noise, slip=self.slip)
+
+
+class UnicycleSpec(_Plant):
+    """A Khepera III with laser, EKF localization and avoidance (docs/plants.md)."""
+
+    needs_truth: ClassVar[bool] = True
+    record_bytes_per_tick: ClassVar[int] = 800
+    hints: ClassVar[dict[str, str]] = {
+        "localization_noise": "the unicycle takes localization.noise instead",
+        "velocity_noise": "the unicycle's motion errors are set in odometry (noise, slip)"}
+
+    model: Literal["unicycle"] = "unicycle"
+    arena: Annotated[str, Choice(tuple(ARENAS))] = fld(
+        doc="the arena: walls the laser sees and the map it is matched against ([plants.md](plants.md)); "
+        "robots.dims must be 2")
+    initial_heading_deg: tuple[float, ...] = pydantic.Field(
+        90.0, validate_default=True, description="initial heading of every robot / of each robot, from +x "
+        "counter-clockwise", json_schema_extra={"unit": "deg", "type": "number, or a list of N"})
+    localization: LocalizationSpec = fld(doc="the EKF localization", shown=DEFAULTS, factory=LocalizationSpec)
+    laser: LaserSpec = fld(doc="the laser (a Hokuyo URG-04LX)", shown=DEFAULTS, factory=LaserSpec)
+    avoidance: AvoidanceSpec | None = fld(
+        doc="reactive collision avoidance: `false` turns it off, `true` takes the defaults",
+        type="mapping, `true` or `false`", shown=Text("`true`"), factory=AvoidanceSpec)
+    odometry: OdometrySpec = fld(doc="wheel odometry errors", shown=DEFAULTS, factory=OdometrySpec)
+
+    @pydantic.field_validator("initial_heading_deg", mode="plain")
+    @classmethod
+    def _headings(cls, raw: Any, info: pydantic.ValidationInfo) -> tuple[float, ...]:
+        n = int((info.context or {}).get("n_robots", 1))
+        try:
+            if isinstance(raw, int | float) and not isinstance(raw, bool):
+                return (schema.number(raw, ""),) * n
+            items = schema.sequence(raw, "")
+            if len(items) != n:
+                raise schema.fail("", f"one number or a list of {n} (robots.count is {n})", raw)
+            return tuple(schema.number(v, schema.join("", k)) for k, v in enumerate(items))
+        except MissionError as exc:
+            raise schema._err(exc.message, schema._segments(exc.path)) from None
+
+    @pydantic.field_validator("avoidance", mode="before")
+    @classmethod
+    def _avoidance_switch(cls, raw: Any) -> Any:
+        return None if raw is False else {} if raw is True else raw
+
+    @pydantic.field_serializer("avoidance")
+    def _avoidance_off(self, value: AvoidanceSpec | None) -> Any:
+        return False if value is None else value.model_dump()
+
+    @pydantic.model_validator(mode="after")
+    def _planar(self, info: pydantic.ValidationInfo) -> UnicycleSpec:
+        dims = (info.context or {}).get("dims", 2)
+        if dims != 2:
+            raise schema._err(f"the unicycle moves in the plane: robots.dims must be 2, got {dims}", ("model",))
+        return self
+
+    def believed_map(self) -> Arena:
+        """The map the robots localize against (the arena, with the map error if any)."""
+        arena = ARENAS[self.arena]
+        me = self.localization.map_error
+        return arena if me is None else map_with_error(arena, me.shift, me.rotate_deg)
+
+    def make_world(self, n_robots: int) -> World | None:
+        return World(ARENAS[self.arena], n_robots, KheperaIII().body_radius)
+
+    def make_plant(self, robot_id: int, initial_position: np.ndarray, world: World | None,
+                   rng: np.random.Generator, heading: float | None = None) -> Plant:
+        if world is None:
+            raise ValueError(f"robot {robot_id}: the unicycle plant needs a World")
+        pos = np.asarray(initial_position, dtype=float).ravel()
+        if heading is None:
+            heading = math.radians(self.initial_heading_deg[robot_id])
         loc = self.localization
-        out_loc: dict[str, Any] = {"noise": loc.noise, "initial_error": loc.initial_error,
-                                   "initial_heading_error_deg": loc.initial_heading_error_deg,
-                                   "beam_stride": loc.beam_stride, "min_travel": loc.min_travel}
-        if loc.map_error is not None:
-            out_loc["map_error"] = {"shift": list(loc.map_error.shift),
-                                    "rotate_deg": loc.map_error.rotate_deg}
-        return {
-            "model": self.model,
-            "initial_heading_deg": list(self.initial_heading_deg),
-            "arena": self.arena,
-            "localization": out_loc,
-            "laser": {"period": self.laser.period, "noise_scale": self.laser.noise_scale},
-            "avoidance": False if self.avoidance is None else
-            {"distance": self.avoidance.distance, "gain": self.avoidance.gain},
-            "odometry": {"noise": self.odometry.noise, "slip": self.odometry.slip},
-        }
+        sensor = replace(URG04LX, period=self.laser.period, noise_scale=self.laser.noise_scale)
+        return Unicycle(
+            np.array([pos[0], pos[1], heading]), robot_id=robot_id, world=world,
+            believed_map=self.believed_map(), sensor=sensor, odometry=self.odometry.params(),
+            avoidance=None if self.avoidance is None else self.avoidance.params(),
+            initial_sigma=(loc.initial_error, loc.initial_error, math.radians(loc.initial_heading_error_deg)),
+            estimate_noise=loc.noise, rng=rng, beam_stride=loc.beam_stride, min_travel=loc.min_travel,
+        )
+
+    def check_initial(self, initial: np.ndarray, path: str = "robots.initial") -> None:
+        """Outside the arena, inside or touching an obstacle or wall, or overlapping another robot."""
+        p = np.asarray(initial, dtype=float)[:, :2]
+        r = KheperaIII().body_radius
+        clear = ARENAS[self.arena].clearance(p)
+        for k in np.flatnonzero(clear < r):
+            where = "outside the arena or inside an obstacle" if clear[k] < 0 else \
+                f"{clear[k]:.3f} m from a wall or obstacle (the robot's radius is {r:g} m)"
+            raise MissionError(schema.join(path, int(k)),
+                               f"robot {int(k)} at {p[k].tolist()} is {where} in arena {self.arena}")
+        d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(p)) * 1e9
+        i, j = np.unravel_index(int(d.argmin()), d.shape)
+        if len(p) > 1 and d[i, j] < 2 * r:
+            raise MissionError(schema.join(path, int(max(i, j))),
+                               f"robots {int(min(i, j))} and {int(max(i, j))} overlap "
+                               f"({d[i, j]:.3f} m apart, each {r:g} m in radius)")
 
 
-@schema.mission_parser
-def parse_plant(raw: Any, path: str = "plant", n_robots: int = 1, dims: int = 2) -> PlantSpec:
+PLANTS: tuple[type[_Plant], ...] = (SingleIntegratorSpec, UnicycleSpec)
+"""Every plant model, the default first."""
+MODELS = tuple(cls.model_fields["model"].default for cls in PLANTS)
+DEFAULT_MODEL = MODELS[0]
+
+PlantSpec = schema.keyed_union("model", DEFAULT_MODEL, *PLANTS)
+"""The validated ``plant:`` section: one of :data:`PLANTS`, by its ``model``."""
+
+
+
+
+def parse_plant(raw: Any, path: str = "plant", n_robots: int = 1, dims: int = 2) -> _Plant:
     """Validate a ``plant:`` mapping (None: the default single integrator)."""
-    sec = schema.Section(raw, path)
-    model = sec.choice("model", MODELS, "single_integrator")
-    if model == "single_integrator":
-        for key in _UNICYCLE_ONLY:
-            if sec.has(key):
-                raise MissionError(sec.path_of(key), "only model: unicycle takes this field")
-        spec = PlantSpec(model, localization_noise=sec.number("localization_noise", 0.0, lo=0.0),
-                         velocity_noise=sec.number("velocity_noise", 0.0, lo=0.0))
-        sec.done()
-        return spec
-    if dims != 2:
-        raise MissionError(sec.path_of("model"),
-                           f"the unicycle moves in the plane: robots.dims must be 2, got {dims}")
-    if sec.has("localization_noise"):
-        raise MissionError(sec.path_of("localization_noise"),
-                           "the unicycle takes localization.noise instead")
-    if sec.has("velocity_noise"):
-        raise MissionError(sec.path_of("velocity_noise"),
-                           "the unicycle's motion errors are set in odometry (noise, slip)")
-    headings = _headings(sec.get("initial_heading_deg", 90.0), sec.path_of("initial_heading_deg"),
-                         n_robots)
-    arena = sec.get("arena")
-    if arena not in ARENAS:
-        raise schema.fail(sec.path_of("arena"), "one of " + " | ".join(ARENAS), arena)
-
-    ls = sec.section("localization", {})
-    map_error = None
-    if ls.has("map_error"):
-        me = ls.section("map_error")
-        shift = schema.vector(me.get("shift", [0.0, 0.0]), me.path_of("shift"), 2)
-        map_error = MapErrorSpec((shift[0], shift[1]), me.number("rotate_deg", 0.0, lo=-180.0, hi=180.0))
-        me.done()
-    localization = LocalizationSpec(
-        noise=ls.number("noise", 0.0, lo=0.0),
-        initial_error=ls.number("initial_error", 0.02, lo=0.0),
-        initial_heading_error_deg=ls.number("initial_heading_error_deg", 2.0, lo=0.0, hi=180.0),
-        map_error=map_error,
-        beam_stride=ls.integer("beam_stride", 1, lo=1, hi=16),
-        min_travel=ls.number("min_travel", 0.002, lo=0.0),
-    )
-    ls.done()
-
-    lz = sec.section("laser", {})
-    # The plant scans at most once per integration step (10 ms); a shorter period only costs.
-    laser = LaserSpec(period=lz.number("period", URG04LX.period, lo=MIN_LASER_PERIOD),
-                      noise_scale=lz.number("noise_scale", 1.0, lo=0.0))
-    lz.done()
-
-    raw_av = sec.get("avoidance", True)
-    avoidance: AvoidanceParams | None
-    if raw_av is False:
-        avoidance = None
-    elif raw_av is True:
-        avoidance = AvoidanceParams()
-    else:
-        av = schema.Section(raw_av, sec.path_of("avoidance"))
-        d = AvoidanceParams()
-        avoidance = AvoidanceParams(distance=av.number("distance", d.distance, lo=0.0, lo_open=True),
-                                    gain=av.number("gain", d.gain, lo=0.0))
-        av.done()
-
-    od = sec.section("odometry", {})
-    d_od = OdometryNoise()
-    odometry = OdometryNoise(noise=od.number("noise", d_od.noise, lo=0.0),
-                             slip=od.number("slip", d_od.slip, lo=0.0, hi=0.5))
-    od.done()
-    sec.done()
-    return PlantSpec(model, initial_heading_deg=headings, arena=arena, localization=localization,
-                     laser=laser, avoidance=avoidance, odometry=odometry)
+    return schema.validate(PlantSpec, raw, path, n_robots=n_robots, dims=dims)
 
 
-def _headings(raw: Any, path: str, n_robots: int) -> tuple[float, ...]:
-    if isinstance(raw, int | float) and not isinstance(raw, bool):
-        return (schema.number(raw, path),) * n_robots
-    items = schema.sequence(raw, path)
-    if len(items) != n_robots:
-        raise schema.fail(path, f"one number or a list of {n_robots} (robots.count is {n_robots})",
-                          raw)
-    return tuple(schema.number(v, schema.join(path, k)) for k, v in enumerate(items))
+# The plant-agnostic entry points (the plant classes do the work).
+def believed_map(spec: UnicycleSpec) -> Arena:
+    return spec.believed_map()
 
 
-def believed_map(spec: PlantSpec) -> Arena:
-    """The map the robots localize against (the arena, with the map error if any)."""
-    arena = ARENAS[spec.arena]
-    me = spec.localization.map_error
-    if me is None:
-        return arena
-    return map_with_error(arena, me.shift, me.rotate_deg)
+def make_world(spec: _Plant, n_robots: int) -> World | None:
+    return spec.make_world(n_robots)
 
 
-def make_world(spec: PlantSpec, n_robots: int) -> World | None:
-    """The world the plants share (None for the single integrator, which senses nothing)."""
-    if spec.model != "unicycle":
-        return None
-    return World(ARENAS[spec.arena], n_robots, KheperaIII().body_radius)
-
-
-def make_plant(spec: PlantSpec, robot_id: int, initial_position: np.ndarray, world: World | None,
+def make_plant(spec: _Plant, robot_id: int, initial_position: np.ndarray, world: World | None,
                rng: np.random.Generator, heading: float | None = None) -> Plant:
     """Robot ``robot_id``'s plant at ``initial_position`` (n,) [m].
 
@@ -226,42 +276,8 @@ def make_plant(spec: PlantSpec, robot_id: int, initial_position: np.ndarray, wor
     has its own copy fed from the other robots' published true poses). ``heading`` [rad]
     overrides the spec's initial heading (a robot resuming from its last true pose).
     """
-    if spec.model == "single_integrator":
-        return SingleIntegrator(initial_position, noise=spec.localization_noise,
-                                velocity_noise=spec.velocity_noise, rng=rng)
-    if world is None:
-        raise ValueError(f"robot {robot_id}: the unicycle plant needs a World")
-    pos = np.asarray(initial_position, dtype=float).ravel()
-    if heading is None:
-        heading = math.radians(spec.initial_heading_deg[robot_id]) if spec.initial_heading_deg \
-            else math.pi / 2
-    loc = spec.localization
-    sensor = replace(URG04LX, period=spec.laser.period, noise_scale=spec.laser.noise_scale)
-    return Unicycle(
-        np.array([pos[0], pos[1], heading]), robot_id=robot_id, world=world,
-        believed_map=believed_map(spec), sensor=sensor, odometry=spec.odometry,
-        avoidance=spec.avoidance,
-        initial_sigma=(loc.initial_error, loc.initial_error, math.radians(loc.initial_heading_error_deg)),
-        estimate_noise=loc.noise, rng=rng, beam_stride=loc.beam_stride, min_travel=loc.min_travel,
-    )
+    return spec.make_plant(robot_id, initial_position, world, rng, heading)
 
 
-def check_initial(spec: PlantSpec, initial: np.ndarray, path: str = "robots.initial") -> None:
-    """Reject initial positions (N, n) [m] a unicycle cannot start from: outside the arena,
-    inside or touching an obstacle or wall, or overlapping another robot."""
-    if spec.model != "unicycle":
-        return
-    p = np.asarray(initial, dtype=float)[:, :2]
-    r = KheperaIII().body_radius
-    clear = ARENAS[spec.arena].clearance(p)
-    for k in np.flatnonzero(clear < r):
-        where = "outside the arena or inside an obstacle" if clear[k] < 0 else \
-            f"{clear[k]:.3f} m from a wall or obstacle (the robot's radius is {r:g} m)"
-        raise MissionError(schema.join(path, int(k)),
-                           f"robot {int(k)} at {p[k].tolist()} is {where} in arena {spec.arena}")
-    d = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(p)) * 1e9
-    i, j = np.unravel_index(int(d.argmin()), d.shape)
-    if len(p) > 1 and d[i, j] < 2 * r:
-        raise MissionError(schema.join(path, int(max(i, j))),
-                           f"robots {int(min(i, j))} and {int(max(i, j))} overlap "
-                           f"({d[i, j]:.3f} m apart, each {r:g} m in radius)")
+def check_initial(spec: _Plant, initial: np.ndarray, path: str = "robots.initial") -> None:
+    spec.check_initial(initial, path)

@@ -240,7 +240,7 @@ def test_unicycle_section_defaults_and_round_trip():
     }
     spec = ps.parse_plant(full, "plant", 3)
     assert spec.initial_heading_deg == (0.0, 10.0, 20.0)
-    assert spec.localization.map_error == ps.MapErrorSpec((0.05, 0.0), 1.0)
+    assert spec.localization.map_error == ps.MapErrorSpec(shift=(0.05, 0.0), rotate_deg=1.0)
     assert (spec.odometry.noise, spec.odometry.slip) == (0.02, 0.01)
     again = ps.parse_plant(yaml.safe_load(yaml.safe_dump(spec.resolved())), "plant", 3)
     assert again == spec
