@@ -1,94 +1,171 @@
-"""The formation application's mission fields: one ``F(path, type, default, doc, unit)`` line each.
+"""The formation application's mission schema: the sections it reads itself as pydantic models
+(runtime.schema.Model), and one ``F(path, type, default, doc, unit)`` line for each field of the
+sections read by hand-written parsers (the references).
 
-docs/missions.md's field tables are generated from these lines and from runtime/fields.py
-(``python -m runtime.docgen``). To add a field, add one line here under its section (with
-``when=`` for a field of one variant only, e.g. ``when="model: unicycle"``); the parser's
-default must equal the one given here (or use ``Text`` for a computed one).
-tests/runtime/test_docs_schema.py fails while a parsed field has no line or a line names a
-field no parser reads.
+docs/missions.md's field tables are generated from these declarations, from the plant models
+(robots/plants/spec.py) and from runtime/fields.py (``python -m runtime.docgen``). A model's
+field is declared once, with its check, default and doc (``fld(default, doc, unit)``); for a
+hand-written parser add one line here under its section (with ``when=`` for a field of one
+variant only, e.g. ``when="kind: arc"``); that parser's default must equal the one given here
+(or use ``Text`` for a computed one). tests/runtime/test_docs_schema.py fails while a parsed
+field has no line or a line names a field no parser reads.
 """
 
 from __future__ import annotations
 
+from typing import Annotated, Any
+
+from robots import formation
 from robots.plants import spec
 from runtime import fields as _runtime_fields  # noqa: F401  (topology, network, faults)
-from runtime.schema import ALIASES, REQUIRED, Choice, Text, doc_section, document, document_model
+from runtime.app import DEFAULT_APP
+from runtime.schema import (
+    ALIASES,
+    REQUIRED,
+    Bool,
+    Choice,
+    Int,
+    Model,
+    Name,
+    Num,
+    Raw,
+    Text,
+    doc_section,
+    document,
+    document_model,
+    fld,
+)
 from runtime.schema import Field as F
 
 R = REQUIRED
 
+MAX_ROBOTS = 1000
+"""Largest ``robots.count``: the per-robot tick was measured up to N = 1000 (docs/benchmarks.md);
+every robot keeps an N x n estimate of the whole team, so ``fleet sim`` holds N x N x n
+values and ``fleet check`` N x N matrices (about 4 s of analysis at N = 1000, 70 s at 2000)."""
+GRID_SPACING = 0.3
+"""Spacing [m] of the grid the robots start on when ``robots.initial`` is not given."""
+OBSERVER_INIT = ("zero", "own_position")
+RECORD_ESTIMATES = ("all", "own", "none")
+_POS = Num(lo=0.0, lo_open=True)
+
+
+class GridSpec(Model):
+    """``robots.initial`` as a grid."""
+
+    kind: Annotated[str, Choice(("grid",))] = fld(doc="robot k at origin + spacing (k mod columns, k div columns)")
+    origin: Annotated[Any, Raw()] = fld(None, "position of robot 0", "m", type="n-vector",
+                                       shown=Text("the origin"))
+    spacing: Annotated[float, _POS] = fld(doc="distance between neighbours of the grid", unit="m")
+    columns: Annotated[int | None, Int(lo=1, nullable=True)] = fld(None, "robots per row", type="integer >= 1",
+                                                                   shown=Text("ceil(sqrt(N))"))
+
+
+class RobotsSpec(Model):
+    count: Annotated[int, Int(lo=1)] = fld(
+        doc="N, the number of robots; ids are 0..N-1 and order sigma_2 (eq. 5). Every robot estimates the whole "
+        "team, so `fleet sim` holds N x N x n values and `fleet check` builds N x N matrices; 1000 is the largest "
+        "N measured (docs/benchmarks.md; `fleet check` of a ring takes about 4 s there, 70 s at N = 2000). "
+        "`fleet run` on one 2-core machine holds its timing up to 100-150 robots, and starts at most 200 robot "
+        "processes on one host (split a larger fleet over hosts with `--only`) unless `allow_large: true`",
+        type=f"integer in [1, {MAX_ROBOTS}]")
+    dims: Annotated[int, Int(lo=2, hi=3)] = fld(2, "n, the dimension of each robot's position", type="2 or 3")
+    initial: Annotated[Any, Raw()] = fld(
+        None, "initial positions: one n-vector per robot in id order, or a grid (below)", "m",
+        type="list of N n-vectors, or a grid mapping", shown=Text(f"a grid at the origin, spacing {GRID_SPACING:g} m"))
+
+
+class GainsSpec(Model):
+    observer: Annotated[float, _POS] = fld(doc="k_o of eq. 8", unit="1/s")
+    centroid: Annotated[float, _POS] = fld(doc="k_1c of eq. 19 / 34 / 46", unit="1/s")
+    formation: Annotated[float, _POS] = fld(doc="k_2c of eq. 20 / 35 / 46", unit="1/s")
+
+
+class ControlSpec(Model):
+    law: Annotated[str, Choice(formation.KINDS)] = fld(
+        formation.KINDS[0], "`unsaturated`: eq. 18-20; `saturated`: eq. 33-35 (component-wise tanh of the task "
+        "errors); `scaled`: the experiments' law eq. 46 with scale factors sf1, sf2")
+    max_speed: Annotated[float | None, Num(lo=0.0, lo_open=True, nullable=True)] = fld(
+        None, "the global bound on every robot's speed \\|\\|u_i\\|\\|", "m/s", type="number > 0",
+        shown=Text("required for `scaled`, not allowed otherwise"))
+    scale: Annotated[Any, Raw()] = fld(
+        None, "`scaled` only: the scale factors of eq. 46. By default the largest total s = sf1 + sf2 for which the "
+        "bound of eq. 46 keeps \\|\\|u_i\\|\\| <= `max_speed` at every tick, given the reference's feedforward, "
+        "split equally (sf1 = sf2 = s / 2). A mission whose feedforward alone reaches `max_speed` is rejected",
+        "m/s", type="[sf1, sf2], positive", shown=Text("computed"))
+
+
+class ObserverSpec(Model):
+    initial: Annotated[str, Choice(OBSERVER_INIT)] = fld(
+        OBSERVER_INIT[0], "^i x_hat(0): zeros (experiment 1: large initial errors on purpose) or 1_N (x) x_i, the "
+        "robot's own position replicated (experiment 2)")
+
+
+class RecordSpec(Model):
+    estimates: Annotated[str, Choice(RECORD_ESTIMATES)] = fld(
+        RECORD_ESTIMATES[0], "`all`: every robot's full estimate (N*n values) each tick in "
+        "`/robot/<i>/state.estimate`; `own`: `estimate` is null and only the robot's estimate of itself "
+        "(`own_estimate`, n values) is kept; `none`: both are null. Every error norm is recorded in all cases. Full "
+        "estimates cost O(N^2) per tick: use `own` for large fleets")
+
+
+def _raw(doc: str, type: str, shown: Text | None = None) -> Any:
+    """A section read by its own parser (the references, the runtime's sections, the plant)."""
+    return fld(None if shown is not None else ..., doc, type=type, shown=shown)
+
+
+class MissionSpec(Model):
+    """The top level of a formation mission."""
+
+    name: Annotated[str, Name()] = fld(
+        doc="mission name; run directories are `runs/<name>-<UTC time>`. A name is 1-64 letters, digits, `.`, `_` "
+        "or `-`, starting with a letter or digit (so it never leaves `runs/`)")
+    app: Annotated[Any, Raw()] = fld(DEFAULT_APP, "the application: an entry point of group `fleet.apps`, or "
+                                     "`module:attr`", type="string")
+    fleet: Annotated[str | None, Name(nullable=True)] = fld(
+        None, "fleet id: the namespace of every key on the network (`fleet/<fleet>/...`), so two fleets never mix; "
+        "a name as for `name`", shown=Text("`name`"))
+    seed: Annotated[int, Int(lo=0)] = fld(0, "seeds everything random (noise, incarnation ids in `sim`, faults)")
+    robots: RobotsSpec = fld(doc="the team ([`robots`](#robots))")
+    sample_time: Annotated[float, _POS] = fld(
+        0.3, "the period T of every robot's tick; the observer is forward Euler of eq. 8 over T", "s")
+    duration: Annotated[float, _POS] = fld(doc="mission length; ticks are at t_k = k T for t_k <= duration",
+                                           unit="s", type="number >= `sample_time`")
+    gains: GainsSpec = fld(doc="k_o, k_1c, k_2c ([`gains`](#gains))", unit="1/s")
+    control: ControlSpec = fld(doc="control law ([`control`](#control))", factory=ControlSpec,
+                               shown=Text("`{law: unsaturated}`"))
+    observer: ObserverSpec = fld(doc="observer initialisation ([`observer`](#observer))", factory=ObserverSpec,
+                                 shown=Text("`{initial: zero}`"))
+    centroid: Annotated[Any, Raw()] = _raw(
+        "the centroid reference sigma_1d(t) ([`centroid`](#centroid-the-desired-centroid-sigma_1dt))", "mapping")
+    formation: Annotated[Any, Raw()] = _raw(
+        "the formation reference sigma_2d(t) ([`formation`](#formation-the-desired-formation-sigma_2dt)); one "
+        "mapping is a one-entry list", "list, or one mapping")
+    topology: Annotated[Any, Raw()] = _raw(
+        "the schedule of directed communication graphs ([`topology`](#topology))", "list, or a cycle mapping",
+        Text("`[{at: 0, preset: ring}]`"))
+    network: Annotated[Any, Raw()] = _raw("message handling and link faults ([`network`](#network))", "mapping",
+                                          Text("`{}`"))
+    plant: Annotated[Any, Raw()] = _raw("the simulated robot ([`plant`](#plant))", "mapping",
+                                        Text(f"`{{model: {spec.DEFAULT_MODEL}}}`"))
+    record: RecordSpec = fld(doc="what is recorded ([`record`](#record))", factory=RecordSpec,
+                             shown=Text("`{estimates: all}`"))
+    faults: Annotated[Any, Raw()] = _raw("scheduled robot faults: kill, restart, stall, block, clock offset "
+                                         "([`faults`](#faults))", "list", Text("`[]`"))
+    allow_large: Annotated[bool, Bool()] = fld(
+        False, "accept a run beyond the size bounds (more than 1000000 ticks, a recording estimated above 1 GB, "
+        "more than 200 robot processes of `fleet run` on one host; see [Bounds](#bounds)); `fleet check` then "
+        "warns of the ticks and the recording")
+
+
 doc_section("", "Top level", order=0)
-document(
-    F("name", "name", R, "mission name; run directories are `runs/<name>-<UTC time>`. A name is 1-64 letters, "
-      "digits, `.`, `_` or `-`, starting with a letter or digit (so it never leaves `runs/`)"),
-    F("app", "string", "formation", "the application: an entry point of group `fleet.apps`, or `module:attr`"),
-    F("fleet", "name", Text("`name`"), "fleet id: the namespace of every key on the network (`fleet/<fleet>/...`), "
-      "so two fleets never mix; a name as for `name`"),
-    F("seed", "integer >= 0", 0, "seeds everything random (noise, incarnation ids in `sim`, faults)"),
-    F("robots", "mapping", R, "the team ([`robots`](#robots))"),
-    F("sample_time", "number > 0", 0.3, "the period T of every robot's tick; the observer is forward Euler of "
-      "eq. 8 over T", "s"),
-    F("duration", "number >= `sample_time`", R, "mission length; ticks are at t_k = k T for t_k <= duration", "s"),
-    F("gains", "mapping", R, "k_o, k_1c, k_2c ([`gains`](#gains))", "1/s"),
-    F("control", "mapping", Text("`{law: unsaturated}`"), "control law ([`control`](#control))"),
-    F("observer", "mapping", Text("`{initial: zero}`"), "observer initialisation ([`observer`](#observer))"),
-    F("centroid", "mapping", R, "the centroid reference sigma_1d(t) ([`centroid`](#centroid-the-desired-centroid-sigma_1dt))"),
-    F("formation", "list, or one mapping", R, "the formation reference sigma_2d(t) "
-      "([`formation`](#formation-the-desired-formation-sigma_2dt)); one mapping is a one-entry list"),
-    F("topology", "list, or a cycle mapping", Text("`[{at: 0, preset: ring}]`"),
-      "the schedule of directed communication graphs ([`topology`](#topology))"),
-    F("network", "mapping", Text("`{}`"), "message handling and link faults ([`network`](#network))"),
-    F("plant", "mapping", Text("`{model: single_integrator}`"), "the simulated robot ([`plant`](#plant))"),
-    F("record", "mapping", Text("`{estimates: all}`"), "what is recorded ([`record`](#record))"),
-    F("faults", "list", Text("`[]`"), "scheduled robot faults: kill, restart, stall, block, clock offset "
-      "([`faults`](#faults))"),
-    F("allow_large", "true or false", False, "accept a run beyond the size bounds (more than 1000000 ticks, a "
-      "recording estimated above 1 GB, more than 200 robot processes of `fleet run` on one host; see "
-      "[Bounds](#bounds)); `fleet check` then warns of the ticks and the recording"),
-)
-
 doc_section("robots", "`robots:`", order=10)
-document(
-    F("robots.count", "integer in [1, 1000]", R, "N, the number of robots; ids are 0..N-1 and order sigma_2 (eq. 5). "
-      "Every robot estimates the whole team, so `fleet sim` holds N x N x n values and `fleet check` builds N x N "
-      "matrices; 1000 is the largest N measured (docs/benchmarks.md; `fleet check` of a ring takes about 4 s "
-      "there, 70 s at N = 2000). `fleet run` on one 2-core machine holds its timing up to 100-150 robots, and "
-      "starts at most 200 robot processes on one host (split a larger fleet over hosts with `--only`) unless "
-      "`allow_large: true`"),
-    F("robots.dims", "2 or 3", 2, "n, the dimension of each robot's position"),
-    F("robots.initial", "list of N n-vectors, or a grid mapping", Text("a grid at the origin, spacing 0.3 m"),
-      "initial positions: one n-vector per robot in id order, or a grid (below)", "m"),
-    F("robots.initial.kind", "`grid`", R, "robot k at origin + spacing (k mod columns, k div columns)", when="a grid"),
-    F("robots.initial.origin", "n-vector", Text("the origin"), "position of robot 0", "m", when="a grid"),
-    F("robots.initial.spacing", "number > 0", R, "distance between neighbours of the grid", "m", when="a grid"),
-    F("robots.initial.columns", "integer >= 1", Text("ceil(sqrt(N))"), "robots per row", when="a grid"),
-)
-
 doc_section("gains", "`gains:`", order=20)
-document(
-    F("gains.observer", "number > 0", R, "k_o of eq. 8", "1/s"),
-    F("gains.centroid", "number > 0", R, "k_1c of eq. 19 / 34 / 46", "1/s"),
-    F("gains.formation", "number > 0", R, "k_2c of eq. 20 / 35 / 46", "1/s"),
-)
-
 doc_section("control", "`control:`", order=30)
-document(
-    F("control.law", "`unsaturated` \\| `saturated` \\| `scaled`", "unsaturated", "`unsaturated`: eq. 18-20; "
-      "`saturated`: eq. 33-35 (component-wise tanh of the task errors); `scaled`: the experiments' law eq. 46 "
-      "with scale factors sf1, sf2"),
-    F("control.max_speed", "number > 0", Text("required for `scaled`, not allowed otherwise"),
-      "the global bound on every robot's speed \\|\\|u_i\\|\\|", "m/s"),
-    F("control.scale", "[sf1, sf2], positive", Text("computed"), "`scaled` only: the scale factors of eq. 46. By "
-      "default the largest total s = sf1 + sf2 for which the bound of eq. 46 keeps \\|\\|u_i\\|\\| <= `max_speed` "
-      "at every tick, given the reference's feedforward, split equally (sf1 = sf2 = s / 2). A mission whose "
-      "feedforward alone reaches `max_speed` is rejected", "m/s"),
-)
-
 doc_section("observer", "`observer:`", order=40)
-document(
-    F("observer.initial", "`zero` \\| `own_position`", "zero", "^i x_hat(0): zeros (experiment 1: large initial "
-      "errors on purpose) or 1_N (x) x_i, the robot's own position replicated (experiment 2)"),
-)
+doc_section("record", "`record:`", order=120)
+document_model(MissionSpec, "")
+document_model(GridSpec, "robots.initial", when="a grid")
 
 doc_section("centroid", "`centroid:`", order=50)
 document(
@@ -167,10 +244,3 @@ document(
 for _plant in spec.PLANTS:  # each plant model's own fields, from its class
     document_model(_plant, "plant", when=f"model: {_plant.model_fields['model'].default}", skip={"model"})
 
-doc_section("record", "`record:`", order=120)
-document(
-    F("record.estimates", "`all` \\| `own` \\| `none`", "all", "`all`: every robot's full estimate (N*n values) "
-      "each tick in `/robot/<i>/state.estimate`; `own`: `estimate` is null and only the robot's estimate of itself "
-      "(`own_estimate`, n values) is kept; `none`: both are null. Every error norm is recorded in all cases. Full "
-      "estimates cost O(N^2) per tick: use `own` for large fleets"),
-)

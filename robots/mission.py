@@ -7,7 +7,6 @@ Every field is documented in docs/missions.md.
 
 from __future__ import annotations
 
-import copy
 import functools
 import math
 from dataclasses import dataclass, field
@@ -16,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from robots import fields as _fields  # noqa: F401  (the documented fields)
+from robots import fields as _fields  # the schema (and the documented fields)
 from robots import formation, references
+from robots.fields import MAX_ROBOTS
 from robots.plants.spec import PlantSpec, check_initial, parse_plant
 from robots.types import ControlLaw, Gains
 from runtime import missionfile, schema
@@ -26,12 +26,8 @@ from runtime.faults import NetworkFaults, check_override_edges, parse_network_fa
 from runtime.robotfaults import RobotFaults, parse_robot_faults
 from runtime.topology import Schedule, parse_schedule
 
-LAWS = ("unsaturated", "saturated", "scaled")
-
-MAX_ROBOTS = 1000
-"""Largest ``robots.count``: the per-robot tick was measured up to N = 1000 (docs/benchmarks.md);
-every robot keeps an N x n estimate of the whole team, so ``fleet sim`` holds N x N x n
-values and ``fleet check`` N x N matrices (about 4 s of analysis at N = 1000, 70 s at 2000)."""
+LAWS = formation.KINDS
+"""The control laws (written once, in robots/formation.py)."""
 MAX_TICKS = 1_000_000
 """Most ticks (duration / sample_time + 1) without ``allow_large: true``."""
 MAX_RECORD_BYTES = 1e9
@@ -45,13 +41,9 @@ of 1000 stalls takes about 5 s; its cost grows with the square of the count)."""
 # recorded estimate value, and the plant's own (UnicycleSpec.record_bytes_per_tick: about 800).
 _BYTES_PER_ROBOT_TICK = 1000
 _BYTES_PER_VALUE = 20
-OBSERVER_INIT = ("zero", "own_position")
-RECORD_ESTIMATES = ("all", "own", "none")
-
-
-@dataclass(frozen=True)
-class RecordSpec:
-    estimates: str = "all"
+OBSERVER_INIT = _fields.OBSERVER_INIT
+RECORD_ESTIMATES = _fields.RECORD_ESTIMATES
+RecordSpec = _fields.RecordSpec
 
 
 @dataclass(frozen=True)
@@ -80,6 +72,8 @@ class Mission:
     raw: dict[str, Any] = field(repr=False, compare=False)
     source: str = ""
     allow_large: bool = False
+    spec: Any = field(default=None, repr=False, compare=False)  # the validated robots.fields.MissionSpec
+    initial_spec: Any = field(default=None, repr=False, compare=False)  # robots.initial, defaults filled in
 
     @property
     def needs_truth(self) -> bool:
@@ -102,19 +96,35 @@ class Mission:
         return int(math.floor(self.duration / self.sample_time + 1e-9)) + 1
 
     def resolved(self) -> dict[str, Any]:
-        out = copy.deepcopy(self.raw)
-        out.setdefault("app", "formation")
+        """The mission with every default filled in, as written into a run directory (mission.yaml).
+
+        Loading it gives this mission back whatever the defaults are when it is read again
+        (``fleet merge`` of an old run): every field of the schema is written, with the
+        values this mission used. The references (``centroid``, ``formation``), the explicit
+        ``topology`` and the network faults are written as given.
+        """
+        out = self.spec.resolved()
         out["fleet"] = self.fleet
         out["seed"] = self.seed
-        out.setdefault("network", {})
-        out["network"]["max_age"] = self.max_age
-        ctl = out.setdefault("control", {})
-        ctl["law"] = self.law.kind
+        out["robots"] = {"count": self.n_robots, "dims": self.dims,
+                         "initial": self.initial_spec if self.initial_spec is not None else self.initial.tolist()}
+        out["sample_time"] = self.sample_time
+        out["duration"] = self.duration
+        ctl: dict[str, Any] = {"law": self.law.kind}
         if self.law.kind == "scaled":
+            ctl["max_speed"] = self.max_speed
             ctl["scale"] = [self.law.sf1, self.law.sf2]
-        out.setdefault("observer", {})["initial"] = self.observer_init
-        out.setdefault("record", {})["estimates"] = self.record.estimates
+        out["control"] = ctl
+        out["observer"] = {"initial": self.observer_init}
+        if out.get("topology") is None:  # the default schedule: one graph from t = 0
+            out["topology"] = [{"at": 0.0, "preset": g.name} for g in self.topology.graphs]
+        net = dict(out.get("network") or {})
+        net.update(max_age=self.max_age, link_timeout=self.link_timeout, min_usable_ratio=self.min_usable_ratio)
+        out["network"] = net
         out["plant"] = self.plant.resolved()
+        out["record"] = {"estimates": self.record.estimates}
+        out["faults"] = list(out.get("faults") or [])
+        out["allow_large"] = self.allow_large
         return out
 
 
@@ -125,21 +135,16 @@ def load(path: str | Path) -> Mission:
 
 @schema.mission_parser
 def parse(raw: Any, source: str = "") -> Mission:
-    root = schema.Section(raw, "")
-    root.get("app", "formation")  # consumed by the runtime's app lookup
-    name = _safe_name(root, "name", schema._MISSING)
-    fleet = _safe_name(root, "fleet", name)
-    seed = root.integer("seed", 0, lo=0)
-    allow_large = root.boolean("allow_large", False)
+    spec = schema.validate(_fields.MissionSpec, raw, "")
+    name = spec.name
+    fleet = spec.fleet if spec.fleet is not None else name
+    seed, allow_large = spec.seed, spec.allow_large
 
-    robots = root.section("robots")
-    n = _robot_count(robots)
-    dims = robots.integer("dims", 2, lo=2, hi=3)
-    initial = _initial_positions(robots, n, dims)
-    robots.done()
+    robots = spec.robots
+    n, dims = _robot_count(robots), robots.dims
+    initial, initial_spec = _initial_positions(robots.initial, n, dims)
 
-    T = root.number("sample_time", 0.3, lo=0.0, lo_open=True)
-    duration = root.number("duration", lo=0.0, lo_open=True)
+    T, duration = spec.sample_time, spec.duration
     if duration < T:
         raise MissionError("duration", f"must be at least one sample_time ({T:g} s), got {duration:g}")
     ratio = duration / T
@@ -149,10 +154,8 @@ def parse(raw: Any, source: str = "") -> Mission:
                            f"more than the {MAX_TICKS} a mission may have"
                            + (" without 'allow_large: true'" if ticks < math.inf else ""))
 
-    rec = root.section("record", {})
-    record = RecordSpec(rec.choice("estimates", RECORD_ESTIMATES, "all"))
-    rec.done()
-    plant = parse_plant(root.get("plant", None), "plant", n, dims)
+    record = spec.record
+    plant = parse_plant(spec.plant, "plant", n, dims)
     check_initial(plant, initial)
     size = record_bytes(n, dims, ticks, record.estimates, plant.record_bytes_per_tick)
     if size > MAX_RECORD_BYTES and not allow_large:
@@ -162,27 +165,22 @@ def parse(raw: Any, source: str = "") -> Mission:
                            f"(record.estimates: {record.estimates}), more than the {_bytes(MAX_RECORD_BYTES)} "
                            "a mission may record without 'allow_large: true'")
 
-    g = root.section("gains")
-    gains = Gains(
-        observer=g.number("observer", lo=0.0, lo_open=True),
-        centroid=g.number("centroid", lo=0.0, lo_open=True),
-        formation=g.number("formation", lo=0.0, lo_open=True),
-    )
-    g.done()
+    g = spec.gains
+    gains = Gains(observer=g.observer, centroid=g.centroid, formation=g.formation)
 
     reference = references.build_reference(
-        references.parse_centroid(root.get("centroid"), "centroid", dims),
-        references.parse_formation(root.get("formation"), "formation", n, dims),
+        references.parse_centroid(spec.centroid, "centroid", dims),
+        references.parse_formation(spec.formation, "formation", n, dims),
     )
 
-    ctl = root.section("control", {})
-    kind = ctl.choice("law", LAWS, "unsaturated")
-    max_speed = None
+    ctl = spec.control
+    kind, max_speed = ctl.law, ctl.max_speed
     sf1 = sf2 = 0.0
     if kind == "scaled":
-        max_speed = ctl.number("max_speed", lo=0.0, lo_open=True)
-        if ctl.has("scale"):
-            sf1, sf2 = schema.vector(ctl.get("scale"), "control.scale", 2)
+        if max_speed is None:
+            raise MissionError("control.max_speed", "required field is missing")
+        if ctl.scale is not None:
+            sf1, sf2 = schema.vector(ctl.scale, "control.scale", 2)
             if min(sf1, sf2) <= 0:
                 raise schema.fail("control.scale", "two positive scale factors [sf1, sf2] in m/s", [sf1, sf2])
         else:
@@ -191,18 +189,15 @@ def parse(raw: Any, source: str = "") -> Mission:
                 raise MissionError("control.max_speed", f"{max_speed:g} m/s leaves no headroom: the "
                                    "reference's feedforward alone reaches it")
             sf1 = sf2 = 0.5 * total
-    elif ctl.has("max_speed"):
+    elif max_speed is not None:
         raise MissionError("control.max_speed", "only the 'scaled' law takes max_speed")
+    elif ctl.scale is not None:
+        raise MissionError("control.scale", "only the 'scaled' law takes scale")
     law = ControlLaw(kind, gains.centroid, gains.formation, sf1, sf2)
-    ctl.done()
 
-    obs = root.section("observer", {})
-    observer_init = obs.choice("initial", OBSERVER_INIT, "zero")
-    obs.done()
+    topology = parse_schedule(spec.topology, "topology", n, duration)
 
-    topology = parse_schedule(root.get("topology", None), "topology", n, duration)
-
-    net = root.section("network", {})
+    net = schema.Section(spec.network, "network")
     net_raw = net.raw
     max_age = net.number("max_age", 3 * T, lo=0.0, lo_open=True)
     link_timeout = net.get("link_timeout", None)
@@ -217,22 +212,16 @@ def parse(raw: Any, source: str = "") -> Mission:
         {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout", "min_usable_ratio")} or None, "network", n)
     check_override_edges(net_raw.get("links"), "network.links", topology)
 
-    robot_faults = parse_robot_faults(_bounded_list(root.get("faults", None), "faults"), "faults", n, duration)
-    root.done()
+    robot_faults = parse_robot_faults(_bounded_list(spec.faults, "faults"), "faults", n, duration)
 
     return Mission(
         name=name, fleet=fleet, seed=seed, n_robots=n, dims=dims, initial=initial,
         sample_time=T, duration=duration, gains=gains, law=law, max_speed=max_speed,
-        observer_init=observer_init, reference=reference, topology=topology, max_age=max_age,
+        observer_init=spec.observer.initial, reference=reference, topology=topology, max_age=max_age,
         link_timeout=link_timeout, min_usable_ratio=min_usable,
         plant=plant, record=record, robot_faults=robot_faults, network_faults=network_faults, raw=dict(raw), source=source,
-        allow_large=allow_large,
+        allow_large=allow_large, spec=spec, initial_spec=initial_spec,
     )
-
-
-def _safe_name(root: schema.Section, key: str, default: Any) -> str:
-    # ``name`` becomes a directory (runs/<name>-<time>), ``fleet`` a Zenoh key chunk (fleet/<fleet>/...).
-    return schema.safe_name(root.get(key, default), key)
 
 
 def _bounded_list(raw: Any, path: str) -> Any:
@@ -242,13 +231,12 @@ def _bounded_list(raw: Any, path: str) -> Any:
     return raw
 
 
-def _robot_count(robots: schema.Section) -> int:
-    n = robots.integer("count", lo=1)
+def _robot_count(robots: _fields.RobotsSpec) -> int:
+    n = robots.count
     if n > MAX_ROBOTS:
         # fleet sim holds every robot's N x n estimate (and fleet check N x N matrices).
-        dims = robots.raw.get("dims", 2)
-        state = float(n) * n * (dims if dims in (2, 3) else 2) * 8
-        raise MissionError(robots.path_of("count"), f"expected an integer <= {MAX_ROBOTS} (the largest fleet "
+        state = float(n) * n * robots.dims * 8
+        raise MissionError("robots.count", f"expected an integer <= {MAX_ROBOTS} (the largest fleet "
                            f"measured), got {n}: every robot estimates the whole team, so fleet sim would hold "
                            f"N x N x n = {state / 8:.3g} values ({_bytes(state)})")
     return n
@@ -275,28 +263,26 @@ def _bytes(b: float) -> str:
     return f"{b / 1e3:.3g} kB"
 
 
-def _initial_positions(robots: schema.Section, n: int, dims: int) -> np.ndarray:
-    raw = robots.get("initial", None)
-    path = robots.path_of("initial")
+def _initial_positions(raw: Any, n: int, dims: int) -> tuple[np.ndarray, Any]:
+    """The (N, n) initial positions [m] and ``robots.initial`` with every default filled in."""
+    path = "robots.initial"
     if raw is None:
-        raw = {"kind": "grid", "spacing": 0.3}
+        raw = {"kind": "grid", "spacing": _fields.GRID_SPACING}
     if isinstance(raw, dict):
-        sec = schema.Section(raw, path)
-        kind = sec.choice("kind", ("grid",))
-        origin = np.array(schema.vector(sec.get("origin", [0.0] * dims), sec.path_of("origin"), dims))
-        spacing = sec.number("spacing", lo=0.0, lo_open=True)
-        cols = sec.integer("columns", int(math.ceil(math.sqrt(n))), lo=1)
-        sec.done()
-        del kind
+        grid = schema.validate(_fields.GridSpec, raw, path)
+        origin = np.array(schema.vector([0.0] * dims if grid.origin is None else grid.origin,
+                                        schema.join(path, "origin"), dims))
+        cols = int(math.ceil(math.sqrt(n))) if grid.columns is None else grid.columns
         k = np.arange(n)
         out = np.tile(origin, (n, 1))
-        out[:, 0] += spacing * (k % cols)
-        out[:, 1] += spacing * (k // cols)
-        return out
+        out[:, 0] += grid.spacing * (k % cols)
+        out[:, 1] += grid.spacing * (k // cols)
+        return out, {"kind": grid.kind, "origin": origin.tolist(), "spacing": grid.spacing, "columns": cols}
     items = schema.sequence(raw, path)
     if len(items) != n:
         raise schema.fail(path, f"a list of {n} positions (robots.count is {n})", f"{len(items)} positions")
-    return np.array([schema.vector(v, schema.join(path, k), dims) for k, v in enumerate(items)])
+    out = np.array([schema.vector(v, schema.join(path, k), dims) for k, v in enumerate(items)])
+    return out, out.tolist()
 
 
 MAX_GRID = 100_000

@@ -454,12 +454,15 @@ class Num(Check):
 class Int(Check):
     lo: int | None = None
     hi: int | None = None
+    nullable: bool = False
 
     @property
     def text(self) -> str:  # type: ignore[override]
-        return _bounds("integer", self.lo, self.hi, False)
+        return _bounds("integer", self.lo, self.hi, False) + (" or `null`" if self.nullable else "")
 
     def check(self, value: Any) -> Any:
+        if value is None and self.nullable:
+            return None
         return integer(value, "", lo=self.lo, hi=self.hi)
 
 
@@ -489,9 +492,14 @@ class Choice(Check):
 
 @dataclass(frozen=True)
 class Name(Check):
+    """A :data:`NAME_PATTERN` name."""
+
+    nullable: bool = False
     text = "name"
 
     def check(self, value: Any) -> Any:
+        if value is None and self.nullable:
+            return None
         return safe_name(value, "")
 
 
@@ -620,7 +628,7 @@ def _mission_error(exc: pydantic.ValidationError, path: str) -> MissionError:
     out = path
     for seg in loc:
         out = join(out, seg)
-    return MissionError(out, message)
+    return MissionError(out or "mission", message)  # as a Section names the whole document
 
 
 @functools.cache

@@ -304,7 +304,7 @@ def test_bad_jobs_is_invalid(tmp_path: Path, fleet: Any, capsys: pytest.CaptureF
     ("delay", 28, "network.delay.mean", 4),
     ("burst", 30, "case", 10),
     ("switching", 5, "case", 0),
-    ("crash", 12, "case", 15),
+    ("crash", 12, "case", 12),                 # the no-faults case is its own twin (faults: [] is the default)
     ("blocked", 10, "network.loss", 10),       # the loss 1.0 cases are their own no-comm
     ("blocked_unequal", 12, "network.loss", 15),
     ("blocked_unequal_network", 24, "case", 27),
