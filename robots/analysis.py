@@ -37,10 +37,9 @@ import scipy.linalg
 from scipy.linalg import lapack
 from scipy.sparse.csgraph import connected_components
 
+from robots.formation import KINDS as LAWS
 from robots.types import ControlLaw, Gains
 from runtime.topology import Graph
-
-LAWS = ("unsaturated", "saturated", "scaled")
 
 # Relative tolerance for "spectral radius < 1" and "max real part < 0" verdicts.
 _TOL = 1e-12
