@@ -544,7 +544,7 @@ class Model(pydantic.BaseModel):
     message for a key that belongs to another variant (``only model: unicycle takes this field``).
     """
 
-    model_config = pydantic.ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True,
+    model_config = pydantic.ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True, defer_build=True,
                                        protected_namespaces=())
     hints: ClassVar[dict[str, str]] = {}
 

@@ -36,7 +36,13 @@ from robots.arenas import ARENAS, Arena, map_with_error
 from robots.plants.avoidance import AVOIDANCE, AvoidanceParams
 from robots.plants.integrator import SingleIntegrator
 from robots.plants.laser import URG04LX
-from robots.plants.unicycle import KheperaIII, OdometryNoise, Unicycle
+from robots.plants.unicycle import (
+    INITIAL_ERROR,
+    INITIAL_HEADING_ERROR_DEG,
+    KheperaIII,
+    OdometryNoise,
+    Unicycle,
+)
 from robots.plants.world import World
 from runtime import schema
 from runtime.errors import MissionError
@@ -72,10 +78,6 @@ class _Plant(Model):
 class SingleIntegratorSpec(_Plant):
     """x_dot = u (eq. 1)."""
 
-    hints: ClassVar[dict[str, str]] = {
-        k: "only model: unicycle takes this field"
-        for k in ("initial_heading_deg", "arena", "localization", "laser", "avoidance", "odometry")}
-
     model: Literal["single_integrator"] = "single_integrator"
     localization_noise: Annotated[float, Num(lo=0.0)] = fld(
         0.0, "sigma of Gaussian noise on each measured position component", "m")
@@ -101,9 +103,9 @@ class LocalizationSpec(Model):
         0.0, "sigma of extra white noise added to each reported estimate (a stress knob; the EKF's own error "
         "is already there)", "m")
     initial_error: Annotated[float, Num(lo=0.0)] = fld(
-        0.02, "sigma of the initial estimate's position error (drawn once; also the initial covariance)", "m")
+        INITIAL_ERROR, "sigma of the initial estimate's position error (drawn once; also the initial covariance)", "m")
     initial_heading_error_deg: Annotated[float, Num(lo=0.0, hi=180.0)] = fld(
-        2.0, "sigma of the initial heading error", "deg")
+        INITIAL_HEADING_ERROR_DEG, "sigma of the initial heading error", "deg")
     map_error: MapErrorSpec | None = fld(
         None, "the map the robots believe: the arena rotated by `rotate_deg` about its centre, then shifted by "
         "`shift`", type="mapping", shown=Text("absent (the exact map)"))
@@ -247,6 +249,12 @@ PLANTS: tuple[type[_Plant], ...] = (SingleIntegratorSpec, UnicycleSpec)
 """Every plant model, the default first."""
 MODELS = tuple(cls.model_fields["model"].default for cls in PLANTS)
 DEFAULT_MODEL = MODELS[0]
+
+for _cls in PLANTS:  # a field of another model only: say which model takes it
+    _cls.hints = dict(_cls.hints)
+    for _other in PLANTS:
+        for _key in _other.model_fields.keys() - _cls.model_fields.keys():
+            _cls.hints.setdefault(_key, f"only model: {_other.model_fields['model'].default} takes this field")
 
 PlantSpec = schema.keyed_union("model", DEFAULT_MODEL, *PLANTS)
 """The validated ``plant:`` section: one of :data:`PLANTS`, by its ``model``."""

@@ -160,6 +160,12 @@ def resolve(px: float, py: float, x: float, y: float, radius: float,
     return px, py
 
 
+INITIAL_ERROR = 0.02
+"""Default sigma [m] of the initial estimate's position error (each axis)."""
+INITIAL_HEADING_ERROR_DEG = 2.0
+"""Default sigma [deg] of the initial estimate's heading error."""
+
+
 class Unicycle:
     """Robot ``robot_id`` of ``world``, starting at pose (3,) [x m, y m, theta rad].
 
@@ -179,7 +185,8 @@ class Unicycle:
                  avoidance: av.AvoidanceParams | None = av.AVOIDANCE,
                  hough: loc.HoughParams = loc.HOUGH, ekf: loc.EkfParams | None = None,
                  localize: bool = True, beam_stride: int = 1, min_travel: float = 0.0,
-                 initial_sigma: tuple[float, float, float] = (0.02, 0.02, math.radians(2.0)),
+                 initial_sigma: tuple[float, float, float] = (
+                     INITIAL_ERROR, INITIAL_ERROR, math.radians(INITIAL_HEADING_ERROR_DEG)),
                  estimate_noise: float = 0.0, rng: np.random.Generator | None = None) -> None:
         p = np.asarray(pose, dtype=float).ravel()
         if p.shape != (3,) or not np.isfinite(p).all():
