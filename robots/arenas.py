@@ -7,7 +7,7 @@ EKF on Hough-transform line features against a map). Obstacles are closed
 polygons, kept so they can be drawn.
 
 ``room1`` is the room of experiment 1 (section 7.1: the U path from [1.4, 1.4] up to
-y = 3.2, over to x = 2.8 and back down), ``corridor20`` the 20 m indoor corridor of
+y = 2.8, a semicircle of radius 0.7 m over to x = 2.8 and back down), ``corridor20`` the 20 m indoor corridor of
 experiment 2 (section 7.2: a straight path along y = 1.7 from x = 1 to 21). The
 paper does not give the rooms' geometry; these are plausible rooms with the stated
 paths and start areas inside, obstacles kept out of the formation's corridor, and
@@ -153,9 +153,16 @@ def map_with_error(arena: Arena, shift: tuple[float, float] = (0.0, 0.0),
                        name=f"{arena.name}+error(shift={tuple(shift)}, rotate_deg={rotate_deg:g})")
 
 
+def _u_path() -> np.ndarray:
+    """Experiment 1's U (configs/experiment1.yaml) as points for drawing."""
+    a = np.linspace(math.pi, 0.0, 37)
+    arc = np.stack([2.1 + 0.7 * np.cos(a), 2.8 + 0.7 * np.sin(a)], axis=1)
+    return np.vstack([[[1.4, 1.4]], arc, [[2.8, 1.4]]])
+
+
 def _room1() -> Arena:
     # 4.2 m x 4.6 m; the formation (V, 0.3 m spacing) spans about +-0.45 m around the
-    # U path, i.e. x in [0.95, 3.25], y in [0.8, 3.65]: every obstacle stays >= 0.45 m
+    # U path, i.e. x in [0.95, 3.25], y in [0.8, 3.95]: every obstacle stays >= 0.45 m
     # outside that corridor.
     return Arena(
         name="room1",
@@ -165,9 +172,9 @@ def _room1() -> Arena:
             box(3.7, 0.0, 4.2, 0.6),     # a cabinet in the south-east corner
             box(3.65, 4.05, 3.9, 4.3),   # a pillar near the north-east corner
         ),
-        path=np.array([[1.4, 1.4], [1.4, 3.2], [2.8, 3.2], [2.8, 1.4]]),
+        path=_u_path(),
         description="experiment 1 (section 7.1): a 4.2 m x 4.6 m room, U path "
-                    "[1.4, 1.4] -> [1.4, 3.2] -> [2.8, 3.2] -> [2.8, 1.4]",
+                    "[1.4, 1.4] -> [1.4, 2.8], a semicircle of radius 0.7 m, [2.8, 2.8] -> [2.8, 1.4]",
     )
 
 

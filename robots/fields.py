@@ -123,6 +123,8 @@ document(
     F("centroid.speed.start", "number >= 0", 0, "mission time at which the centroid leaves the first point", "s"),
 )
 
+# A path of several pieces: each piece has the fields of a one-piece path.
+ALIASES["centroid.path[]"] = "centroid.path"
 # ``formation:`` given as one mapping is read as its only entry.
 ALIASES["formation"] = "formation[]"
 doc_section("formation[]", "`formation[k]`", order=60)

@@ -28,8 +28,9 @@ def test_saturated_experiments_saturate_at_the_papers_25_cm_per_s(name: str) -> 
     m = parse(read_yaml(CONFIGS / name))
     assert m.law.kind == "scaled"
     assert m.max_speed == PAPER_BOUND
-    # The two tanh terms together reach 25 cm/s in norm (sqrt(n) per component-wise tanh).
-    assert math.sqrt(m.dims) * (m.law.sf1 + m.law.sf2) == pytest.approx(PAPER_BOUND, rel=1e-3)
+    # The bundled factors: the largest equal ones (0.005 m/s steps) with which experiment 1's
+    # inputs reach 25 cm/s and stay within it (the next test runs it).
+    assert (m.law.sf1, m.law.sf2) == (0.12, 0.12)
 
 
 def test_saturated_experiment_uses_more_of_the_bound_than_the_guaranteed_factors(tmp_path: Path) -> None:
@@ -37,9 +38,15 @@ def test_saturated_experiment_uses_more_of_the_bound_than_the_guaranteed_factors
     res = simulate(FormationApp(), parse(copy.deepcopy(raw)), tmp_path / "run", progress=False)
     peak = float(np.nanmax(load_run(res.run_dir).channel("/fleet/metrics")["input_norms"]))
     # The factors that guarantee 25 cm/s at every tick (the loader's choice without
-    # control.scale) peak at 0.134 m/s; these use more of it and stay within it.
-    assert 0.18 < peak <= PAPER_BOUND
+    # control.scale) peak at 0.141 m/s; these saturate at the paper's 25 cm/s: the inputs
+    # reach it (within 1 %) and no tick exceeds it.
+    assert 0.99 * PAPER_BOUND < peak <= PAPER_BOUND
     assert res.summary["inputs"]["bound_exceeded_ticks"] == 0
+    # 0.005 m/s more and the start exceeds it: 0.12 is the largest such factor.
+    more = copy.deepcopy(raw)
+    more["control"]["scale"] = [0.125, 0.125]
+    res2 = simulate(FormationApp(), parse(more), tmp_path / "more", progress=False)
+    assert res2.summary["inputs"]["bound_exceeded_ticks"] > 0
     auto = copy.deepcopy(raw)
     auto["control"].pop("scale")
     assert parse(auto).law.sf1 < 0.6 * parse(copy.deepcopy(raw)).law.sf1
@@ -77,3 +84,25 @@ def test_experiment2_robots_do_not_cross_in_the_line_to_circle_blend(name: str) 
     worst = min(float(np.min(np.linalg.norm(x[:, None] - x[None], axis=2) + np.eye(m.n_robots) * 9))
                 for x in (ref0.desired_positions(float(t)) for t in np.arange(90.0, 120.0, 0.05)))
     assert worst < clearance
+
+
+@pytest.mark.parametrize("name", ["experiment1.yaml", "experiment1_saturated.yaml",
+                                  "experiment1_unicycle.yaml", "experiment1_unicycle_saturated.yaml"])
+def test_experiment1_follows_circular_paths_in_the_papers_70_to_110_s(name: str) -> None:
+    # Section 7.1: a U of about 5 m from [1.4, 1.4] to [2.8, 1.4], 5 cm/s, and "in the
+    # interval 70-110 s the robots follow circular paths".
+    m = parse(read_yaml(CONFIGS / name))
+    c = m.reference.centroid
+    assert c.path.length == pytest.approx(5.0, abs=0.05)
+    assert np.allclose(c.path.point(0.0), [1.4, 1.4]) and np.allclose(c.path.end, [2.8, 1.4])
+    assert c.profile.cruise == 0.05
+    curving = []
+    for t in np.arange(0.0, m.duration, 0.5):
+        s, _ = c.profile.at(float(t))
+        if 0.0 < s < c.path.length and abs(c.path.curvature(s)) > 1e-9:
+            curving.append(float(t))
+    assert curving[0] <= 70.0 and curving[-1] >= 110.0     # the whole of 70-110 s on the curve
+    assert curving[0] >= 65.0 and curving[-1] <= 115.0     # and not much more (44 s of semicircle)
+    assert np.all(np.diff(curving) < 0.51)                 # one curve, not two corners
+    s0, v0 = c.profile.at(30.0)
+    assert s0 == 0.0 and v0 == 0.0                         # at rest while the observers converge

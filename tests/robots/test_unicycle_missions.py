@@ -79,7 +79,10 @@ def test_plant_errors_name_the_field(edit: dict, path: str) -> None:
         node[keys[-1]] = value
     if edit.get("robots.dims") == 3:
         raw["robots"]["initial"] = [[*p, 0.0] for p in raw["robots"]["initial"]]
-        raw["centroid"]["path"]["waypoints"] = [[*p, 0.0] for p in raw["centroid"]["path"]["waypoints"]]
+        for piece in raw["centroid"]["path"]:
+            for key in ("from", "to", "center"):
+                if key in piece:
+                    piece[key] = [*piece[key], 0.0]
     with pytest.raises(MissionError) as exc:
         parse(raw)
     assert exc.value.path == path

@@ -27,8 +27,10 @@ UNICYCLE_CONFIGS = sorted(CONFIGS.glob("*unicycle*.yaml"))
 
 def unicycle_mission(duration: float | None = None, shift: float = 0.0, **changes) -> dict:
     raw = yaml.safe_load((CONFIGS / "experiment1_unicycle.yaml").read_text())
-    path = raw["centroid"]["path"]
-    path["waypoints"] = [[x + shift, y] for x, y in path["waypoints"]]
+    for piece in raw["centroid"]["path"]:  # experiment 1's U: line, semicircle, line
+        for key in ("from", "to", "center"):
+            if key in piece:
+                piece[key] = [piece[key][0] + shift, piece[key][1]]
     if duration is not None:
         raw["duration"] = duration
     raw.update(changes)
@@ -158,7 +160,7 @@ def test_check_groups_identical_intervals_and_ranks_its_warnings(tmp_path, capsy
         "topology[1, 4, 7] reverse_ring [20, 40), [80, 100), [140, 160)",
         "topology[2, 5] [40, 60), [100, 120)",
     ]
-    assert "centroid path: 4.742 m, the centroid arrives at t = 99.85 s (60.15 s before the mission ends)" in out
+    assert "centroid path: 4.999 m, the centroid arrives at t = 142.5 s (17.52 s before the mission ends)" in out
     warnings = [line.removeprefix("warning: ") for line in out if line.startswith("warning: ")]
     kinds = [w.split(":")[0] for w in warnings]
     # Feasibility first (bodies, arena), then the paper's assumptions; nothing else.
@@ -186,5 +188,5 @@ def test_strict_fails_on_warnings_not_on_information(tmp_path, capsys):
 
 def test_a_mission_that_ends_before_the_centroid_arrives_says_so():
     lines = checks.check(parse(unicycle_mission(duration=60.0))).lines
-    assert any(re.fullmatch(r"centroid path: 4\.742 m, the centroid arrives at t = 99\.85 s, after the mission "
-                            r"ends \(60 s\): it covers [\d.]+ m of 4\.742 m", line) for line in lines)
+    assert any(re.fullmatch(r"centroid path: 4\.999 m, the centroid arrives at t = 142\.5 s, after the mission "
+                            r"ends \(60 s\): it covers [\d.]+ m of 4\.999 m", line) for line in lines)
