@@ -94,15 +94,19 @@ def test_experiment1_follows_circular_paths_in_the_papers_70_to_110_s(name: str)
     m = parse(read_yaml(CONFIGS / name))
     c = m.reference.centroid
     assert c.path.length == pytest.approx(5.0, abs=0.05)
-    assert np.allclose(c.path.point(0.0), [1.4, 1.4]) and np.allclose(c.path.end, [2.8, 1.4])
+    assert np.allclose(c.path.point(0.0), [1.4, 1.4])
+    assert np.allclose(c.path.end, [2.8, 1.4])
     assert c.profile.cruise == 0.05
     curving = []
     for t in np.arange(0.0, m.duration, 0.5):
         s, _ = c.profile.at(float(t))
         if 0.0 < s < c.path.length and abs(c.path.curvature(s)) > 1e-9:
             curving.append(float(t))
-    assert curving[0] <= 70.0 and curving[-1] >= 110.0     # the whole of 70-110 s on the curve
-    assert curving[0] >= 65.0 and curving[-1] <= 115.0     # and not much more (44 s of semicircle)
+    assert curving[0] <= 70.0
+    assert curving[-1] >= 110.0
+    assert curving[0] >= 65.0
+    assert curving[-1] <= 115.0
     assert np.all(np.diff(curving) < 0.51)                 # one curve, not two corners
     s0, v0 = c.profile.at(30.0)
-    assert s0 == 0.0 and v0 == 0.0                         # at rest while the observers converge
+    assert s0 == 0.0
+    assert v0 == 0.0
