@@ -63,6 +63,7 @@ class FormationRobot:
         self._last_u = np.zeros(mission.dims)
         self._last_applied = np.zeros(mission.dims)
         self.actuators_enabled = True  # False while the robot is physically blocked
+        self.deviations: tuple[Any, ...] = ()  # bias, slip, map_offset faults acting now (set by the host)
         self._k = 0
 
     def reset_estimate(self) -> None:
@@ -83,6 +84,9 @@ class FormationRobot:
         i = self.robot_id
         self._sync_world()
         x_i = self.plant.measure()
+        for f in self.deviations:
+            if f.kind == "map_offset":  # an inaccurate map: the robot believes it is elsewhere
+                x_i = x_i + np.asarray(f.shift, dtype=float)
         ref = m.reference.sample(t)
         uhat = formation.input_estimate(m.law, self.xh, ref)
         u = uhat[i].copy()
@@ -99,18 +103,34 @@ class FormationRobot:
             "neighbours": sorted(neighbours),
             **({} if self.actuators_enabled else {"blocked": True}),  # blocked, or stopped for safety
             "u_applied": (applied := u if self.actuators_enabled else np.zeros_like(u)),  # what the actuators got
+            **({"deviation": [f.kind for f in self.deviations]} if self.deviations else {}),
         }
         telemetry = getattr(self.plant, "telemetry", None)
         if telemetry is not None:
             # Where the robot really is, where it believes it is, and (now and then) what it sees.
             record["plant"] = telemetry(scan_every=3 if self._k % SCAN_RECORD_TICKS == 0 else 0)
         self._k += 1
-        self.plant.apply(applied, m.sample_time)
+        self.plant.apply(self._deviate(applied), m.sample_time)
         self._last_u = u
         self._last_applied = applied
         # The record keeps the estimate used at t; the published one is the estimate for t + T.
         self.xh = xh_next
         return TickOutput(publish=self.xh, record=record)
+
+    def _deviate(self, applied: np.ndarray) -> np.ndarray:
+        """The motion the plant makes of the command while a ``bias`` or ``slip`` acts."""
+        factor = 1.0
+        moved = applied
+        for f in self.deviations:
+            if f.kind == "slip":
+                factor *= f.factor
+            elif f.kind == "bias":
+                moved = moved + np.asarray(f.velocity, dtype=float)
+        if hasattr(self.plant, "ground_scale"):
+            # The wheels turn as commanded, the ground moves by less (odometry over-estimates).
+            self.plant.ground_scale = factor
+            return moved
+        return moved * factor if factor != 1.0 else moved
 
     def truth(self) -> dict[str, Any]:
         """The robot's true pose now (simulated physics: shared for proximity links and lasers)."""

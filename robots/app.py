@@ -41,7 +41,9 @@ ROBOT_STATE = _schema("robot state", {
                                                   "its command did not move it"},
     "plant": {"type": "object", "description": "the plant's own telemetry (unicycle: true and estimated pose, "
                                                "covariance, wheel commands, avoidance, now and then a laser scan)"},
-}, optional=("stalled", "blocked", "plant"))
+    "deviation": {"type": "array", "items": {"type": "string"},
+                  "description": "the robot faults making it deviate this tick (bias, slip, map_offset)"},
+}, optional=("stalled", "blocked", "plant", "deviation"))
 REFERENCE = _schema("fleet reference", {
     "t": _NUM, "sigma1_d": _VEC, "sigma2_d": _VEC, "desired_positions": _VEC,
 })

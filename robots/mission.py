@@ -217,7 +217,8 @@ def parse(raw: Any, source: str = "") -> Mission:
         {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout", "min_usable_ratio")} or None, "network", n)
     check_override_edges(net_raw.get("links"), "network.links", topology)
 
-    robot_faults = parse_robot_faults(_bounded_list(root.get("faults", None), "faults"), "faults", n, duration)
+    robot_faults = parse_robot_faults(_bounded_list(root.get("faults", None), "faults"), "faults", n, duration,
+                                      dims)
     root.done()
 
     return Mission(

@@ -111,12 +111,18 @@ document(
 
 doc_section("faults[]", "`faults[k]`", order=130)
 document(
-    F("faults[].kind", "`kill` \\| `restart` \\| `stall` \\| `block` \\| `clock_offset`", R, "what happens "
-      "(below)"),
+    F("faults[].kind", "`kill` \\| `restart` \\| `stall` \\| `block` \\| `bias` \\| `slip` \\| `map_offset` "
+      "\\| `clock_offset`", R, "what happens (below)"),
     F("faults[].robot", "integer in [0, N)", R, "which robot"),
     F("faults[].at", "number in [0, duration]", Text("required, except for `clock_offset`"), "when", "s"),
-    F("faults[].duration", "number > 0", Text("required for `stall` and `block`"), "`stall` and `block` only: "
-      "how long the process is frozen / the robot is blocked", "s"),
+    F("faults[].duration", "number > 0", Text("required for `stall`, `block`, `bias`, `slip`, `map_offset`"),
+      "how long the process is frozen / the robot is blocked / the deviation acts", "s"),
+    F("faults[].velocity", "n-vector", Text("required for `bias`"), "`bias` only: the steady disturbance added "
+      "to the robot's motion (a slope, a current, a drive pulling to one side)", "m/s"),
+    F("faults[].factor", "number in [0, 1]", Text("required for `slip`"), "`slip` only: the fraction of the "
+      "commanded motion the robot covers (its wheels slip)"),
+    F("faults[].shift", "n-vector", Text("required for `map_offset`"), "`map_offset` only: the robot localizes "
+      "against a map shifted by this much: it believes it is at its true position plus `shift`", "m"),
     F("faults[].offset", "number", Text("required for `clock_offset`"), "`clock_offset` only: the robot's clock is "
       "ahead (> 0) or behind by this much, all mission long", "s"),
 )

@@ -120,6 +120,9 @@ class RobotHost:
             # A blocked robot: its process runs, its commands do not move it.
             blocked = faults is not None and faults.blocked(self.robot_id, t)
             self.program.actuators_enabled = not (blocked or self.safe_stop)
+        if hasattr(self.program, "deviations"):
+            # bias, slip, map_offset: the robot moves or measures itself otherwise than commanded.
+            self.program.deviations = faults.deviations(self.robot_id, t) if faults is not None else ()
         out = self.program.tick(t, {j: env.data for j, env in fresh.items()})
         self.share_truth(t + self.mission.sample_time)
         return out

@@ -1,4 +1,4 @@
-"""Scheduled robot faults: kill, restart, stall and clock offset (the mission's ``faults:``).
+"""Scheduled robot faults: kill, restart, stall, block, deviations and clock offset (the mission's ``faults:``).
 
 The same schedule is obeyed by both hosts:
 
@@ -14,6 +14,17 @@ The same schedule is obeyed by both hosts:
   obstacle) while its process runs normally: it measures itself, estimates and
   publishes, but its commands do not move it. The others learn of it only through
   communication.
+- ``bias`` at t for d seconds: a steady, non-zero-mean disturbance (a slope, a current, a
+  drive that pulls to one side): the robot moves with its command plus ``velocity``.
+- ``slip`` at t for d seconds: the wheels slip: the robot covers only ``factor`` of the
+  motion it commands (a single integrator moves with factor * u; a unicycle's wheels turn
+  as commanded but the ground distance is scaled, so its odometry over-estimates it).
+- ``map_offset`` at t for d seconds: the robot localizes against an inaccurate map: it
+  believes it is at its true position plus ``shift``, and acts and reports accordingly.
+
+  These three make the robot deviate from what the others predict of it (they predict
+  it moves as commanded and measures itself exactly); they are deterministic, and the
+  robot's state record says which is acting (``deviation``).
 - ``clock_offset``: the robot's clock is ahead (offset > 0) or behind by ``offset``
   seconds for the whole mission: it ticks at what it believes is t_k = k T, i.e. at
   true mission time k T - offset, and stamps its messages with its own time.
@@ -28,7 +39,10 @@ from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
 from runtime.errors import MissionError
 
-KINDS = ("kill", "restart", "stall", "block", "clock_offset")
+KINDS = ("kill", "restart", "stall", "block", "bias", "slip", "map_offset", "clock_offset")
+WINDOWED = ("stall", "block", "bias", "slip", "map_offset")
+DEVIATIONS = ("bias", "slip", "map_offset")
+"""Faults that make a robot move or measure itself otherwise than the others predict."""
 
 
 @dataclass(frozen=True)
@@ -38,10 +52,15 @@ class RobotFault:
     at: float = 0.0
     duration: float = 0.0
     offset: float = 0.0
+    velocity: tuple[float, ...] = ()   # bias [m/s]
+    factor: float = 1.0                # slip [-]
+    shift: tuple[float, ...] = ()      # map_offset [m]
 
     def describe(self) -> str:
-        if self.kind in ("stall", "block"):
-            return f"{self.kind} robot {self.robot} at {self.at:g} s for {self.duration:g} s"
+        what = {"bias": f" (velocity {list(self.velocity)} m/s)", "slip": f" (factor {self.factor:g})",
+                "map_offset": f" (shift {list(self.shift)} m)"}.get(self.kind, "")
+        if self.kind in WINDOWED:
+            return f"{self.kind} robot {self.robot} at {self.at:g} s for {self.duration:g} s{what}"
         if self.kind == "clock_offset":
             return f"clock of robot {self.robot} offset by {self.offset:+g} s"
         return f"{self.kind} robot {self.robot} at {self.at:g} s"
@@ -84,14 +103,22 @@ class RobotFaults:
     def blocked(self, robot: int, t: float) -> bool:
         return self._within("block", robot, t)
 
+    def deviations(self, robot: int, t: float) -> tuple[RobotFault, ...]:
+        """The ``bias``, ``slip`` and ``map_offset`` faults acting on ``robot`` at mission time t."""
+        return tuple(f for f in self.faults if f.kind in DEVIATIONS and f.robot == robot
+                     and f.at <= t + 1e-9 < f.at + f.duration)
+
     def _within(self, kind: str, robot: int, t: float) -> bool:
         return any(f.kind == kind and f.robot == robot and f.at <= t + 1e-9 < f.at + f.duration
                    for f in self.faults)
 
 
 @schema.mission_parser
-def parse_robot_faults(raw: object, path: str, n_robots: int, duration: float) -> RobotFaults:
-    """Parse ``faults:``, a list of ``{kind, robot, at, duration | offset}``."""
+def parse_robot_faults(raw: object, path: str, n_robots: int, duration: float,
+                       dims: int | None = None) -> RobotFaults:
+    """Parse ``faults:``, a list of ``{kind, robot, at, duration | offset | velocity | factor | shift}``.
+
+    ``dims`` (the robots' n) is needed for the vectors of ``bias`` and ``map_offset``."""
     if raw is None:
         return RobotFaults()
     out: list[RobotFault] = []
@@ -107,8 +134,18 @@ def parse_robot_faults(raw: object, path: str, n_robots: int, duration: float) -
             out.append(RobotFault(kind, robot, offset=offset))
         else:
             at = sec.number("at", lo=0.0, hi=duration)
-            dur = sec.number("duration", lo=0.0, lo_open=True) if kind in ("stall", "block") else 0.0
-            out.append(RobotFault(kind, robot, at=at, duration=dur))
+            dur = sec.number("duration", lo=0.0, lo_open=True) if kind in WINDOWED else 0.0
+            extra: dict = {}
+            if kind in ("bias", "map_offset"):
+                key = "velocity" if kind == "bias" else "shift"
+                if dims is None:
+                    raise MissionError(sec.path_of(key), "this mission kind has no robot dimension for it")
+                if not sec.has(key):
+                    raise MissionError(sec.path_of(key), f"required for {kind}: a list of {dims} numbers")
+                extra[key] = schema.vector(sec.get(key), sec.path_of(key), dims)
+            elif kind == "slip":
+                extra["factor"] = sec.number("factor", lo=0.0, hi=1.0)
+            out.append(RobotFault(kind, robot, at=at, duration=dur, **extra))
         sec.done()
     faults = RobotFaults(tuple(out))
     _check_sequence(faults, path)
@@ -131,5 +168,5 @@ def _check_sequence(faults: RobotFaults, path: str) -> None:
         elif f.kind == "stall" and dead.get(f.robot):
             raise MissionError(where, f"robot {f.robot} is killed at {f.at:g} s: a dead process cannot stall")
     for f in faults.faults:
-        if f.kind in ("stall", "block") and not math.isfinite(f.at + f.duration):
+        if f.kind in WINDOWED and not math.isfinite(f.at + f.duration):
             raise MissionError(path, "stall windows must be finite")

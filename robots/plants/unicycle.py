@@ -216,6 +216,7 @@ class Unicycle:
         self._est = [self._true[0] + e[0], self._true[1] + e[1], self._true[2] + e[2]]
         self._cov = np.diag(sig ** 2)
         self._slip = 1.0 + odometry.slip * self._rng.standard_normal(2)    # right, left
+        self.ground_scale = 1.0  # < 1 while the wheels slip (the robot faults' slip): ground / wheel distance
         self._wheels = [0.0, 0.0]                                          # right, left [m/s]
         self._pending = [self._est[0], self._est[1], self._est[2], 0.0, 0.0, 0.0, 0.0]
         self._t = 0.0
@@ -271,7 +272,8 @@ class Unicycle:
         noise = self.odometry.noise
         zz = self._rng.standard_normal(2 * n) if noise > 0.0 else None
         z = zz.tolist() if zz is not None else [0.0] * (2 * n)
-        slip_r, slip_l = float(self._slip[0]), float(self._slip[1])
+        # A slip fault (robot faults, kind slip) scales the ground distance of both wheels.
+        slip_r, slip_l = float(self._slip[0]) * self.ground_scale, float(self._slip[1]) * self.ground_scale
         # How far the body can get in this call: a step's ground distance is at most
         # v_max h (scale) plus the random walk's term, and a push out of a wall at most
         # doubles it.
