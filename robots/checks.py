@@ -97,10 +97,51 @@ def check(mission: Mission) -> CheckReport:
                            f"a recording of {_bytes(MAX_RECORD_BYTES)}); the summary at the end of a run "
                            "reads the whole recording into memory")
     rep.lines.extend(info)
+    rep.lines.extend(random_loss_information(m))
     rep.warnings.extend(f"feasibility: {w}" for w in feasibility)
     rep.warnings.extend(size)
     rep.warnings.extend(f"paper's assumptions: {w}" for w in assumptions)
     return rep
+
+
+def _random_loss(model: object) -> str | None:
+    """How a link model drops messages at random, or None if it does not."""
+    loss = float(getattr(model, "loss", 0.0))
+    burst = getattr(model, "burst", None)
+    parts = []
+    if 0.0 < loss < 1.0:
+        parts.append(f"loss {loss:g}")
+    if burst is not None and (burst.loss_good > 0.0 or burst.loss_bad > 0.0) and \
+            not (burst.loss_good >= 1.0 and burst.loss_bad >= 1.0) and loss < 1.0:
+        parts.append(f"burst loss (mean {burst.stationary_loss:.3g})")
+    return " and ".join(parts) or None
+
+
+def random_loss_information(m: Mission) -> list[str]:
+    """Information where random loss makes the graph used at each tick change.
+
+    With Bernoulli or burst loss each link drops its own messages at random: the graph a
+    robot actually uses (the in-neighbours whose fresh estimate arrived) changes from tick
+    to tick and can be unbalanced or not strongly connected. The paper's section 6 covers
+    graphs switching among balanced, strongly connected ones on a schedule, not this.
+    Information, not a warning: such missions are what the fault campaigns measure.
+    """
+    net = m.network_faults
+    where = []
+    for k, rule in enumerate(net.rules):
+        what = _random_loss(rule.model)
+        if what is None:
+            continue
+        name = "network" if k == 0 else f"network.links[{k - 1}]"
+        links = "every link" if rule.links is None else f"{len(rule.links)} link(s)"
+        window = "" if rule.window is None else f", {rule.window[0]:g}-{rule.window[1]:g} s"
+        where.append(f"{name}: {what} on {links}{window}")
+    if not where:
+        return []
+    return [f"information: random message loss ({'; '.join(where)}): the graph actually used changes from "
+            "tick to tick and can be unbalanced or not strongly connected, outside the paper's section 6 "
+            "(balanced, strongly connected graphs switching on a schedule); /fleet/topology records the graph "
+            "used at each tick"]
 
 
 _SAID_PER_GRAPH = ("the graph available is not strongly connected",
