@@ -310,10 +310,13 @@ def test_bad_jobs_is_invalid(tmp_path: Path, fleet: Any, capsys: pytest.CaptureF
     ("blocked_unequal_network", 24, "case", 27),
     ("regimes_blocked", 36, "case", 72),
     ("experiment1_unicycle", 6, "case", 0),
+    ("deviations", 90, "case", 120),
+    ("deviations_network", 33, "case", 36),
+    ("deviations_unicycle", 12, "case", 16),
 ])
 def test_shipped_campaigns_expand_and_validate(name: str, count: int, sweep: str, references: int) -> None:
     camp = campaign.load_campaign(CAMPAIGNS / f"{name}.yaml")
-    base = "experiment1_unicycle.yaml" if name == "experiment1_unicycle" else "experiment1.yaml"
+    base = "experiment1_unicycle.yaml" if name.endswith("unicycle") else "experiment1.yaml"
     assert camp.base == (CONFIGS / base).resolve()
     assert camp.sweep == sweep
     prepared = campaign.prepare(camp)
