@@ -30,9 +30,9 @@ STEADY_HEADER = ("| run | centroid [cm] | formation [cm] | estimation per robot,
                  "peak input [m/s] |")
 MOVING_HEADER = ("| run | window [s] | formation mean [cm] | formation max [cm] | centroid mean [cm] | "
                  "estimation per robot mean [cm] |")
-MOVING_FROM = 1.5
-"""[m] of path: the moving window starts there (experiment 1's first corner, after the straight
-start), so every speed is measured over the same stretch of the path, to its end."""
+MOVING_FROM = 1.4
+"""[m] of path: the moving window starts there (where experiment 1's semicircle begins, after the
+straight start), so every speed is measured over the same stretch of the path, to its end."""
 
 
 def _mean(values: np.ndarray) -> float:

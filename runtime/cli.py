@@ -111,7 +111,7 @@ def _parser() -> argparse.ArgumentParser:
     tb = sub.add_parser("table", help="a markdown table of the results of run directories (one row each)")
     tb.add_argument("runs", type=Path, nargs="+", metavar="RUN")
     tb.add_argument("--moving", action="store_true",
-                    help="the errors while the reference moves (from 1.5 m of path, or --from, to its end)")
+                    help="the errors while the reference moves (from 1.4 m of path, or --from, to its end)")
     tb.add_argument("--from", type=float, dest="start", metavar="T",
                     help="with --moving: start of the window [s] (default: the same stretch of path at every speed)")
     return p
