@@ -32,3 +32,7 @@ cases:
 references:
   twin: {faults: []}
   no-comm: {network: {loss: 1.0}}
+  # the twin of no-comm (no fault, no communication): ISE(no-comm) - ISE(no-comm-twin) is
+  # what the deviation costs a fleet that does not communicate, to set against what it
+  # costs this one (the excess over its twin)
+  no-comm-twin: {faults: [], network: {loss: 1.0}}

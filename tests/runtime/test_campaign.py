@@ -310,9 +310,9 @@ def test_bad_jobs_is_invalid(tmp_path: Path, fleet: Any, capsys: pytest.CaptureF
     ("blocked_unequal_network", 24, "case", 27),
     ("regimes_blocked", 36, "case", 72),
     ("experiment1_unicycle", 6, "case", 0),
-    ("deviations", 90, "case", 120),
-    ("deviations_network", 33, "case", 36),
-    ("deviations_unicycle", 12, "case", 16),
+    ("deviations", 90, "case", 150),
+    ("deviations_network", 33, "case", 39),
+    ("deviations_unicycle", 12, "case", 20),
 ])
 def test_shipped_campaigns_expand_and_validate(name: str, count: int, sweep: str, references: int) -> None:
     camp = campaign.load_campaign(CAMPAIGNS / f"{name}.yaml")
@@ -328,7 +328,7 @@ def test_shipped_campaigns_expand_and_validate(name: str, count: int, sweep: str
     for case, _ in prepared:  # every case has every reference
         assert set(refs.label_of[case.index]) == {r.label for r in camp.references}
     if references:
-        assert [r.label for r in camp.references] == ["twin", "no-comm"]
+        assert [r.label for r in camp.references][:2] == ["twin", "no-comm"]
 
 
 def test_switching_schedules_alternate_at_their_period() -> None:
@@ -664,3 +664,41 @@ def test_a_failed_reference_fails_the_campaign_and_leaves_its_cells_empty(
     md = (out / "badrun" / "results.md").read_text()
     assert "## Failed cases" in md
     assert "refused seed 13" in md
+
+
+def test_shipped_deviation_campaign_isolates_the_benefit_of_communication(tmp_path: Path) -> None:
+    """configs/campaigns/deviations.yaml, its slipping robot with k_1c = 0.1 < k_2c = 1.0 and
+    k_o = 2, three seeds: what the slip costs with links (the excess over the twin) is lower
+    than what it costs without (ISE(no-comm) - ISE(no-comm-twin)), by more than the seeds
+    differ; with the paper's equal gains the same links make it cost more (docs/faults.md)."""
+    shipped = yaml.safe_load((CAMPAIGNS / "deviations.yaml").read_text())
+    keep = {"slip-unsat-0.1-1.0", "slip-unsat-0.5-0.5"}
+    body = {**shipped, "base": str((CAMPAIGNS / shipped["base"]).resolve()), "name": "dev",
+            "grid": {"seed": [1, 2, 3]}, "set": {**shipped["set"], "gains.observer": 2.0},
+            "cases": [c for c in shipped["cases"] if c["label"] in keep]}
+    assert len(body["cases"]) == 2
+    path = tmp_path / "dev.yaml"
+    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    res = campaign.run_campaign(campaign.CampaignConfig(path, out=tmp_path, jobs=2, progress=False))
+    assert res.exit_code == 0, [o.error for o in res.failed]
+    rows = read_csv(tmp_path / "dev" / "results.csv")
+
+    def benefit(case: str) -> np.ndarray:
+        out = []
+        for r in rows:
+            if r["case"] != case:
+                continue
+            with_links = float(r["twin.formation_error.excess_ise"])
+            without = (float(r["no-comm-twin.formation_error.excess_ise"])
+                       - float(r["no-comm.formation_error.excess_ise"]))
+            assert with_links > 0.0 and without > 0.0  # the slip costs something either way
+            out.append(without - with_links)
+        return np.array(out)
+
+    helps = benefit("slip-unsat-0.1-1.0")
+    assert len(helps) == 3
+    assert helps.min() > 0.0
+    assert helps.mean() > 3.0 * (helps.max() - helps.min()), helps
+    hurts = benefit("slip-unsat-0.5-0.5")
+    assert hurts.max() < 0.0
+    assert -hurts.mean() > 3.0 * (hurts.max() - hurts.min()), hurts
