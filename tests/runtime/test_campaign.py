@@ -691,7 +691,8 @@ def test_shipped_deviation_campaign_isolates_the_benefit_of_communication(tmp_pa
             with_links = float(r["twin.formation_error.excess_ise"])
             without = (float(r["no-comm-twin.formation_error.excess_ise"])
                        - float(r["no-comm.formation_error.excess_ise"]))
-            assert with_links > 0.0 and without > 0.0  # the slip costs something either way
+            assert with_links > 0.0  # the slip costs something either way
+            assert without > 0.0
             out.append(without - with_links)
         return np.array(out)
 
