@@ -259,7 +259,7 @@ def test_check_of_a_long_saturated_mission_samples_a_bounded_grid(tmp_path: Path
 
 def test_check_reports_the_run_size(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check", str(CONFIGS / "experiment1.yaml")]) == 0
-    assert "run size: 434 ticks x 5 robots, recording about 2.6 MB" in capsys.readouterr().out
+    assert "run size: 567 ticks x 5 robots, recording about 3.4 MB" in capsys.readouterr().out
 
 
 # -- YAML 1.2 floats ---------------------------------------------------------------------
