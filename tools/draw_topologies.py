@@ -31,6 +31,8 @@ def distinct_graphs(mission_file: Path) -> tuple[str, list[tuple[list[tuple[floa
     m = parse(read_yaml(mission_file))
     groups: list[tuple[list[tuple[float, float]], object]] = []
     for t0, t1, g in m.topology.intervals(m.duration):
+        if t1 <= t0:
+            continue  # an empty interval at the mission's end
         if g.proximity is not None:
             raise SystemExit(f"{mission_file}: a proximity topology has no fixed edges to draw")
         for spans, h in groups:

@@ -703,3 +703,11 @@ def test_shipped_deviation_campaign_isolates_the_benefit_of_communication(tmp_pa
     hurts = benefit("slip-unsat-0.5-0.5")
     assert hurts.max() < 0.0
     assert -hurts.mean() > 3.0 * (hurts.max() - hurts.min()), hurts
+    # tools/deviation_costs.py (the tables of docs/faults.md) reads the same numbers.
+    from tools.deviation_costs import HEADERS, costs
+
+    groups = costs(tmp_path / "dev" / "results.csv", ["case"])
+    assert np.allclose(sorted(groups[("slip-unsat-0.1-1.0",)][HEADERS[2]]), sorted(helps))
+    assert np.allclose(sorted(groups[("slip-unsat-0.5-0.5",)][HEADERS[2]]), sorted(hurts))
+    # The deviation's peak over its twin is lower with links where they help.
+    assert max(groups[("slip-unsat-0.1-1.0",)][HEADERS[4]]) < min(groups[("slip-unsat-0.1-1.0",)][HEADERS[5]])
