@@ -229,7 +229,7 @@ def parse(raw: Any, source: str = "") -> Mission:
         {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout", "min_usable_ratio")} or None, "network", n)
     check_override_edges(net_raw.get("links"), "network.links", topology)
 
-    robot_faults = parse_robot_faults(_bounded_list(spec.faults, "faults"), "faults", n, duration)
+    robot_faults = parse_robot_faults(_bounded_list(spec.faults, "faults"), "faults", n, duration, dims)
 
     return Mission(
         name=name, fleet=fleet, seed=seed, n_robots=n, dims=dims, initial=initial,

@@ -65,6 +65,9 @@ class TickInput:
     actuators_enabled: bool = True
     """False while the robot's commands must not move it: physically blocked (a ``block``
     fault), or stopped for safety (no fresh estimate for longer than ``link_timeout``)."""
+    deviations: tuple[Any, ...] = ()
+    """The robot faults that make the robot deviate from what the others predict, acting at t
+    (``bias``, ``slip``, ``map_offset``: :class:`runtime.robotfaults.RobotFault`); empty mostly."""
 
 
 @dataclass

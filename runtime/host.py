@@ -187,7 +187,9 @@ class RobotHost:
         # A blocked robot: its process runs, its commands do not move it.
         blocked = self.spec.robot_faults.blocked(self.robot_id, t)
         out = self.program.tick(TickInput(t, {j: env.data for j, env in fresh.items()},
-                                          actuators_enabled=not (blocked or self.safe_stop)))
+                                          actuators_enabled=not (blocked or self.safe_stop),
+                                          # bias, slip, map_offset: the robot moves or measures itself otherwise
+                                          deviations=self.spec.robot_faults.deviations(self.robot_id, t)))
         self.share_truth(t + T)
         return out
 
