@@ -12,6 +12,7 @@ from robots.agent import FormationRobot
 from robots.app import FormationApp
 from robots.mission import parse
 from robots.plants.unicycle import OdometryNoise, Unicycle
+from runtime.app import TickInput
 from runtime.errors import MissionError
 from runtime.robotfaults import RobotFault
 from runtime.runs import load_run
@@ -25,9 +26,8 @@ def one_tick(fault: RobotFault | None) -> tuple[np.ndarray, np.ndarray, dict]:
     """(displacement of robot 2 over one tick, its commanded u, the tick's record)."""
     m = parse(mission())
     robot = FormationRobot(m, 2)
-    robot.deviations = () if fault is None else (fault,)
     before = robot.plant.truth()["position"].copy()
-    out = robot.tick(3.0, {})
+    out = robot.tick(TickInput(3.0, {}, deviations=() if fault is None else (fault,)))
     return robot.plant.truth()["position"] - before, out.record["u"], out.record
 
 
