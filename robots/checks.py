@@ -172,7 +172,7 @@ def _sample_times(m: Mission) -> np.ndarray:
 
 def feasibility_warnings(m: Mission) -> list[str]:
     """What a unicycle fleet cannot do as asked: a formation tighter than the bodies plus the
-    avoidance distance, desired positions outside the arena (or nearer a wall or obstacle than
+    avoidance distance (settled, or while two formations blend), desired positions outside the arena (or nearer a wall or obstacle than
     a body radius), desired speeds beyond the wheels. Empty for point robots."""
     if m.plant.model != "unicycle":
         return []
@@ -196,6 +196,7 @@ def feasibility_warnings(m: Mission) -> list[str]:
                    if av is not None else "")
             out.append(f"formation[{k}] ({e.kind}, from {e.at:g} s) puts robots {min(i, j)} and {max(i, j)} "
                        f"{dmin:.3g} m apart, centre to centre; {why}")
+    out.extend(_blend_warnings(m, 2.0 * r, need, av.distance if av is not None else None))
     ts = _sample_times(m)
     arena = ARENAS[m.plant.arena]
     pos = np.empty((len(ts), m.n_robots, 2))
@@ -231,6 +232,60 @@ def feasibility_warnings(m: Mission) -> list[str]:
     if m.law.kind == "scaled" and m.max_speed is not None and m.max_speed > robot.max_wheel_speed * (1 + 1e-9):
         out.append(f"control.max_speed {m.max_speed:g} m/s is above the wheels' {robot.max_wheel_speed:g} m/s: "
                    "the wheels, not the scaled law (eq. 46), bound the robots' speed")
+    return out
+
+
+def _closest(p: np.ndarray) -> tuple[float, int, int]:
+    """(distance, i, j), i < j, of the closest pair of rows of p (M, 2)."""
+    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    d[np.diag_indices(len(p))] = np.inf
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    return float(d[i, j]), int(min(i, j)), int(max(i, j))
+
+
+def _blend_warnings(m: Mission, body: float, need: float, distance: float | None) -> list[str]:
+    """Formation blends during which two robots come nearer than ``need`` (two body radii plus
+    the avoidance distance) and nearer than in either shape blended between: the blended
+    offsets (1 - w) P_{k-1} + w P_k are sampled over the blend (w from the smoothstep of
+    :meth:`FormationReference.phase`), and, between two samples, the pair's exact closest
+    approach (the distance is convex in w) is found. The rotation by the heading keeps
+    distances, so the body-frame offsets decide."""
+    form = m.reference.formation
+    out: list[str] = []
+    for k in range(1, len(form.entries)):
+        e = form.entries[k]
+        if e.blend <= 0.0 or m.n_robots < 2:
+            continue
+        q = np.asarray(form.entries[k - 1].offsets, dtype=float)[:, :2]
+        p = np.asarray(e.offsets, dtype=float)[:, :2]
+        ends = min(_closest(q)[0], _closest(p)[0])
+        # Sampled in time (every min(T, 0.1) s of the blend, at least 50 samples) ...
+        ts = np.linspace(e.at, e.at + e.blend, max(50, int(np.ceil(e.blend / min(m.sample_time, 0.1))) + 1))
+        best = (np.inf, 0, 0, e.at)
+        for t in ts:
+            dmin, i, j = _closest(np.asarray(form.offsets_at(float(t))[0], dtype=float)[:, :2])
+            if dmin < best[0]:
+                best = (dmin, i, j, float(t))
+        # ... and, per pair, the exact minimum of |a + w b| over w in [0, 1].
+        a = q[:, None, :] - q[None, :, :]
+        b = (p[:, None, :] - p[None, :, :]) - a
+        bb = np.einsum("ijk,ijk->ij", b, b)
+        w = np.clip(-np.einsum("ijk,ijk->ij", a, b) / np.where(bb > 0, bb, 1.0), 0.0, 1.0)
+        d = np.linalg.norm(a + w[..., None] * b, axis=-1)
+        d[np.diag_indices(len(p))] = np.inf
+        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        if float(d[i, j]) < best[0] - 1e-12:
+            tau = 0.5 - np.sin(np.arcsin(1.0 - 2.0 * float(w[i, j])) / 3.0)  # inverse smoothstep
+            best = (float(d[i, j]), int(min(i, j)), int(max(i, j)), e.at + float(tau) * e.blend)
+        dmin, i, j, t = best
+        if dmin >= need or dmin >= ends - 1e-9:
+            continue
+        why = (f"the bodies ({body:g} m across) overlap there" if dmin < body else
+               f"the bodies ({body:g} m across) plus the avoidance distance ({distance:g} m) need "
+               f"{need:.3g} m: avoidance pushes them apart and the formation error grows during the blend")
+        out.append(f"formation[{k}] ({e.kind}) blends in from {e.at:g} s over {e.blend:g} s and brings robots "
+                   f"{i} and {j} {dmin if dmin >= 5e-4 else 0:.3g} m apart, centre to centre, at {t:.4g} s (the shapes blended keep "
+                   f"{ends:.3g} m); {why}; reassign the places (e.g. circle slots) or lengthen the spacing")
     return out
 
 

@@ -8,6 +8,7 @@ import copy
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -188,3 +189,35 @@ def test_a_mission_that_ends_before_the_centroid_arrives_says_so():
     lines = checks.check(parse(unicycle_mission(duration=60.0))).lines
     assert any(re.fullmatch(r"centroid path: 4\.742 m, the centroid arrives at t = 99\.85 s, after the mission "
                             r"ends \(60 s\): it covers [\d.]+ m of 4\.742 m", line) for line in lines)
+
+
+def test_check_warns_of_a_blend_that_brings_robots_nearer_than_the_bodies_allow(tmp_path, capsys):
+    # Experiment 2's line-to-circle blend: with robot k at corner k two robots cross (the
+    # settled line and circle keep 0.4 m and 0.59 m); the shipped slots keep them apart.
+    raw = yaml.safe_load((CONFIGS / "experiment2_unicycle.yaml").read_text())
+    assert feasibility(raw) == []
+    circle = raw["formation"][1]["shape"]
+    del circle["slots"], circle["phase_deg"]
+    ws = feasibility(raw)
+    assert len(ws) == 1
+    m = re.fullmatch(r"feasibility: formation\[1\] \(circle\) blends in from 90 s over 30 s and brings robots "
+                     r"(\d) and (\d) (\S+) m apart, centre to centre, at (\S+) s \(the shapes blended keep 0.4 m\); "
+                     r"the bodies \(0.13 m across\) overlap there; .*", ws[0])
+    assert m, ws[0]
+    i, j, d, t = int(m[1]), int(m[2]), float(m[3]), float(m[4])
+    assert 90 < t < 120
+    assert d < 2 * R
+    # The reported approach is the blended reference's own, at the time given.
+    mission = parse(copy.deepcopy(raw))
+    p = mission.reference.formation.offsets_at(t)[0]
+    assert float(np.hypot(*(p[i, :2] - p[j, :2]))) == pytest.approx(d, abs=1e-3)
+    # Nearer than the avoidance distance but clear of the bodies: the avoidance is named.
+    circle["phase_deg"] = 180
+    ws = feasibility(raw)
+    assert len(ws) == 1
+    assert "plus the avoidance distance (0.1 m) need 0.23 m" in ws[0]
+    raw["plant"]["avoidance"] = False
+    assert feasibility(raw) == []                     # 0.147 m > 0.13 m: the bodies pass
+    raw["plant"]["avoidance"] = True
+    assert main(["check", "--strict", str(write(tmp_path, raw))]) == 1
+    assert "warning: feasibility: formation[1] (circle) blends in" in capsys.readouterr().out
