@@ -11,6 +11,9 @@
         after_restart: [60, 120]     #   last value in the window) over the ticks in it
       links: faulted                 # read by the runtime (docs/campaigns.md)
 
+Every run of unicycles also gets ``contacts.events``, ``contacts.wall_ticks`` and
+``contacts.robot_ticks`` (summary.json ``contacts``), asked for or not.
+
 The errors are those of ``/fleet/metrics``: ||sigma_1d - sigma_1|| (eq. 3),
 ||sigma_2d - sigma_2|| (eq. 5) and the stacked estimation error ||x~*|| (eq. 10).
 A window that holds no tick of a run gives empty cells (None), never 0.
@@ -18,6 +21,7 @@ A window that holds no tick of a run gives empty cells (None), never 0.
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,13 +93,31 @@ def _finite(v: np.ndarray, fn: Any) -> float | None:
     return float(fn(v)) if v.size else None
 
 
-def campaign_metrics(run_dir: Path, spec: MetricsSpec | None) -> dict[str, Any]:
-    """``<error>.converged_at`` [s] and ``<error>.<window>.peak|mean|final`` [m] of one run."""
-    if spec is None or spec.empty:
+CONTACTS = ("events", "wall_ticks", "robot_ticks")
+"""Columns ``contacts.<name>`` of every run whose summary.json counts contacts (unicycles)."""
+
+
+def contact_metrics(run_dir: Path) -> dict[str, Any]:
+    """``contacts.events|wall_ticks|robot_ticks`` from the run's summary.json ``contacts``
+    (robots/summary.py); empty for a plant without bodies, None where the count is unknown."""
+    try:
+        c = json.loads((run_dir / "summary.json").read_text()).get("contacts")
+    except (OSError, ValueError, AttributeError):
         return {}
+    if not isinstance(c, dict):
+        return {}
+    known = c.get("known") is True
+    return {f"contacts.{k}": c.get(k) if known and isinstance(c.get(k), int) else None for k in CONTACTS}
+
+
+def campaign_metrics(run_dir: Path, spec: MetricsSpec | None) -> dict[str, Any]:
+    """The contacts of a unicycle run (:func:`contact_metrics`, whatever the campaign asked),
+    ``<error>.converged_at`` [s] and ``<error>.<window>.peak|mean|final`` [m] of one run."""
+    out: dict[str, Any] = contact_metrics(run_dir)
+    if spec is None or spec.empty:
+        return out
     m = load_run(run_dir).channel("/fleet/metrics")
     t = np.asarray(m["t"], dtype=float)
-    out: dict[str, Any] = {}
     for name in spec.errors:
         if name not in m:
             raise MissionError(f"metrics.errors: {name}", "not recorded in /fleet/metrics of " + str(run_dir))

@@ -790,8 +790,7 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
     paired_failed = False
     if camp.references:
         paired_failed = _pair(camp, out_dir, ordered, ref_outcomes, refs, notes, echo)
-    if camp.metrics is not None:
-        paired_failed = _app_metrics(camp, out_dir, ordered, notes, echo) or paired_failed
+    paired_failed = _app_metrics(camp, out_dir, ordered, notes, echo) or paired_failed
     rows, columns = build_rows(camp, ordered)
     files = write_tables(camp, out_dir, rows, columns, ref_outcomes)
     figures: list[Path] = []
@@ -854,7 +853,7 @@ def _app_metrics(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], note
     """Fill each ok outcome's ``metrics``; return True if one could not be computed."""
     from runtime.app import load_app
 
-    compute = load_app(_app_name(camp.base_raw, "base")).campaign_metrics  # type: ignore[attr-defined]
+    compute = getattr(load_app(_app_name(camp.base_raw, "base")), "campaign_metrics", lambda _d, _s: {})
     bad = False
     for o in ordered:
         if not o.ok:

@@ -121,3 +121,34 @@ def test_named_links_select_their_loss() -> None:
     names, loss, _ = campaign.link_loss(net, "all")
     assert loss == pytest.approx((50 + 10) / 250)
     assert campaign.link_loss({}, "faulted") == ([], None, None)
+
+
+def test_a_unicycle_campaign_table_counts_the_contacts(tmp_path: Path) -> None:
+    # No metrics: section: the contacts are columns of every unicycle run all the same.
+    u = yaml.safe_load((CONFIGS / "experiment1_unicycle.yaml").read_text())
+    wall = [[x + 3.0, y] for x, y in u["centroid"]["path"]["waypoints"]]  # through the x = 4.2 wall, no avoidance
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump({
+        "name": "u", "base": str(CONFIGS / "experiment1_unicycle.yaml"), "sweep": "case",
+        "set": {"duration": 15, "record.estimates": "none"},
+        "cases": [{"label": "clear", "set": {}},
+                  {"label": "wall", "set": {"centroid.path.waypoints": wall, "plant.avoidance": False}}],
+    }, sort_keys=False))
+    res = campaign.run_campaign(campaign.CampaignConfig(path, out=tmp_path / "out", jobs=2, progress=False))
+    assert res.exit_code == 0
+    rows = {r["label"]: r for r in _csv(res.out_dir / "results.csv")}
+    for label, r in rows.items():
+        c = json.loads((res.out_dir / label / "summary.json").read_text())["contacts"]
+        assert c["known"]
+        for k in ("events", "wall_ticks", "robot_ticks"):
+            assert r[f"contacts.{k}"] == str(c[k])
+    assert rows["clear"]["contacts.events"] == "0"
+    assert int(rows["wall"]["contacts.events"]) > 0
+    assert int(rows["wall"]["contacts.wall_ticks"]) > 0
+    md = (res.out_dir / "summary.md").read_text()
+    assert "contacts.events" in md
+    assert "contacts.wall_ticks" in (res.out_dir / "results.md").read_text()
+
+
+def test_point_robots_have_no_contact_columns(result: campaign.CampaignResult) -> None:
+    assert not any(k.startswith("contacts.") for k in _csv(result.out_dir / "results.csv")[0])
