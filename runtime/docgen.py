@@ -1,6 +1,6 @@
-"""Generate the field tables of docs/missions.md from the documented fields.
+"""Generate the field tables of docs/missions.md (and docs/plants.md) from the documented fields.
 
-    python -m runtime.docgen [--check] [--app NAME] [docs/missions.md]
+    python -m runtime.docgen [--check] [--app NAME] [DOC ...]   (default: docs/missions.md docs/plants.md)
 
 Every field is declared once with :func:`runtime.schema.document` (runtime/fields.py, and the
 application's own, robots/fields.py for the formation app). The document holds one block per
@@ -11,7 +11,10 @@ application's own, robots/fields.py for the formation app). The document holds o
     <!-- end fields -->
 
 and this command rewrites what is between the markers; the prose around them is kept.
-``--check`` rewrites nothing and exits 1 when the file differs from what it would write.
+The reference, the document with the top-level block (``<!-- fields: top -->``), must hold
+a block for every section; another document (docs/plants.md: ``plant``) holds the blocks
+it names, at least one.
+``--check`` rewrites nothing and exits 1 when a file differs from what it would write.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from runtime.app import load_app
 from runtime.errors import FleetError
 
 DEFAULT_DOC = Path(__file__).resolve().parent.parent / "docs" / "missions.md"
+DEFAULT_DOCS = (DEFAULT_DOC, DEFAULT_DOC.parent / "plants.md")
 TOP = "top"
 """The marker name of the top-level section (path ``""``)."""
 
@@ -111,51 +115,65 @@ def render_section(section: str) -> str:
 
 
 def generate(text: str) -> str:
-    """``text`` with every generated block rewritten; FleetError if a section has no block or a block no section."""
+    """``text`` with every generated block rewritten; FleetError if a block names no section, a
+    section has two blocks, or (in the reference, the document with the top-level block) a
+    section has none; a document with no block at all is refused too."""
     seen: list[str] = []
 
     def repl(m: re.Match[str]) -> str:
         path = "" if m.group("path") == TOP else m.group("path")
         if path not in schema.DOC_SECTIONS:
-            raise FleetError(f"docgen: a block names no documented section: {_begin(path)}")
+            raise FleetError(f"a block names no documented section: {_begin(path)}")
         seen.append(path)
         return f"{_begin(path)}\n{render_section(path)}{END}"
 
     out = _BLOCK.sub(repl, text)
+    if not seen:
+        raise FleetError(f"no generated block ({_begin('<section>')} ... {END}) in the document")
     missing = [p for p in sorted(schema.DOC_SECTIONS, key=lambda p: schema.DOC_SECTIONS[p].order) if p not in seen]
-    if missing:
-        raise FleetError("docgen: no block for section(s) " + ", ".join(_begin(p) for p in missing))
+    if missing and "" in seen:
+        raise FleetError("no block for section(s) " + ", ".join(_begin(p) for p in missing))
     twice = sorted({p for p in seen if seen.count(p) > 1})
     if twice:
-        raise FleetError("docgen: section(s) with more than one block: " + ", ".join(twice))
+        raise FleetError("section(s) with more than one block: " + ", ".join(twice))
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m runtime.docgen", description=__doc__.splitlines()[0])
-    ap.add_argument("doc", nargs="?", default=str(DEFAULT_DOC), help="the document (default: docs/missions.md)")
-    ap.add_argument("--check", action="store_true", help="exit 1 if the document is not up to date")
+    ap.add_argument("docs", nargs="*", default=[str(d) for d in DEFAULT_DOCS],
+                    help="the documents (default: docs/missions.md docs/plants.md)")
+    ap.add_argument("--check", action="store_true", help="exit 1 if a document is not up to date")
     ap.add_argument("--app", default=None, help="the application whose fields to document (default: formation)")
     args = ap.parse_args(argv)
+    texts: list[tuple[Path, str, str]] = []
     try:
         load_app(args.app)  # registers the application's fields
-        path = Path(args.doc)
-        text = path.read_text(encoding="utf-8")
-        new = generate(text)
+        for doc in args.docs:
+            path = Path(doc)
+            text = path.read_text(encoding="utf-8")
+            try:
+                texts.append((path, text, generate(text)))
+            except FleetError as exc:
+                raise FleetError(f"{path}: {exc}") from None
     except (FleetError, OSError) as exc:
         print(f"docgen: error: {exc}", file=sys.stderr)
         return 2
     if args.check:
-        if new != text:
+        stale = [path for path, text, new in texts if new != text]
+        for path in stale:
             print(f"docgen: {path} is out of date: run python -m runtime.docgen", file=sys.stderr)
+        if stale:
             return 1
-        print(f"docgen: {path} is up to date")
+        for path, _, _ in texts:
+            print(f"docgen: {path} is up to date")
         return 0
-    if new != text:
-        path.write_text(new, encoding="utf-8")
-        print(f"docgen: wrote {path}")
-    else:
-        print(f"docgen: {path} unchanged")
+    for path, text, new in texts:
+        if new != text:
+            path.write_text(new, encoding="utf-8")
+            print(f"docgen: wrote {path}")
+        else:
+            print(f"docgen: {path} unchanged")
     return 0
 
 

@@ -23,7 +23,7 @@ import yaml
 
 from robots import mission as mission_mod
 from runtime import campaign, docgen, schema
-from runtime.errors import MissionError
+from runtime.errors import FleetError, MissionError
 from tests.conftest import CONFIGS, ROOT
 
 DOC = ROOT / "docs" / "missions.md"
@@ -245,3 +245,36 @@ def test_fleet_check_refuses_it_with_one_line_and_exit_2(tmp_path: Path) -> None
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1
     assert "network.links[0].edges[0]: link 0 -> 2 is in no topology graph" in lines[0]
+
+
+PLANTS = ROOT / "docs" / "plants.md"
+
+
+def test_committed_plants_md_table_equals_the_generated_one() -> None:
+    text = PLANTS.read_text(encoding="utf-8")
+    assert docgen.generate(text) == text, "docs/plants.md is out of date: run python -m runtime.docgen"
+    (block,) = re.findall(r"<!-- fields: plant -->\n(.*?)<!-- end fields -->", text, re.S)
+    assert block == docgen.render_section("plant")
+    for path, fields in schema.FIELDS.items():  # every plant field has its row, with its default
+        if docgen.section_of(path) == "plant":
+            for f in fields:
+                row = (f"| `{docgen.relative(path, 'plant')}` | {docgen._cell(f.type)} | "
+                       f"{docgen._cell(docgen.show_default(f.default))} |")
+                assert row in block, path
+    # The reference needs every section; plants.md only the blocks it names.
+    with pytest.raises(FleetError, match="no block for section"):
+        docgen.generate("<!-- fields: top -->\n<!-- end fields -->\n" + text)
+    with pytest.raises(FleetError, match="no generated block"):
+        docgen.generate("# no tables\n")
+
+
+def test_a_stale_plants_md_fails_the_check(tmp_path: Path) -> None:
+    doc = tmp_path / "plants.md"
+    text = PLANTS.read_text(encoding="utf-8")
+    doc.write_text(text.replace("| `avoidance.distance` | number > 0 | `0.1` |", "| `avoidance.distance` | number > 0 | `0.2` |"))
+    cmd = [sys.executable, "-m", "runtime.docgen"]
+    stale = subprocess.run([*cmd, "--check", str(DOC), str(doc)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert stale.returncode == 1
+    assert f"{doc} is out of date" in stale.stderr
+    assert subprocess.run([*cmd, str(doc)], cwd=ROOT, capture_output=True, text=True, timeout=60).returncode == 0
+    assert doc.read_text() == text
