@@ -11,7 +11,9 @@ Warnings come ranked: first what the robots cannot do (feasibility: a formation
 tighter than the bodies and the avoidance distance, a reference that leaves the
 arena, desired speeds beyond the wheels; then a run beyond the size bounds), then where
 the paper's assumptions fail (graphs not strongly connected or not balanced while
-switching, an unstable discretisation). The sufficient gain conditions are very
+switching, an unstable discretisation), then where one robot is the only in-neighbour of
+another while ``network.link_timeout`` makes the other stop when it is lost (without it,
+information). The sufficient gain conditions are very
 conservative: not meeting them is information, printed last among the report's
 lines, not a warning (``--strict`` does not fail on it).
 """
@@ -96,10 +98,17 @@ def check(mission: Mission) -> CheckReport:
         size.append(f"allow_large: the run is beyond the bounds of a mission ({MAX_TICKS} ticks, "
                            f"a recording of {_bytes(MAX_RECORD_BYTES)}); the summary at the end of a run "
                            "reads the whole recording into memory")
+    single = single_in_neighbours(m)
+    if m.link_timeout is not None:  # such a robot stops: a warning
+        resilience = single
+    else:  # it drives on its own predictions until the estimates are too old: information
+        resilience = []
+        info.extend(f"information: {w}" for w in single)
     rep.lines.extend(info)
     rep.warnings.extend(f"feasibility: {w}" for w in feasibility)
     rep.warnings.extend(size)
     rep.warnings.extend(f"paper's assumptions: {w}" for w in assumptions)
+    rep.warnings.extend(f"resilience: {w}" for w in resilience)
     return rep
 
 
@@ -107,6 +116,54 @@ _SAID_PER_GRAPH = ("the graph available is not strongly connected",
                    "the graph available is not balanced while the topology switches")
 """Reasons of :func:`assumption_violations` that come from the schedule's graphs alone (no
 fault, partition or stopped robot): the per-graph warnings already give them."""
+
+
+def single_in_neighbours(m: Mission, hosts: dict[int, str] | None = None) -> list[str]:
+    """Where one robot is the only in-neighbour of another (one line per distinct graph of the
+    schedule, identical intervals grouped): losing that robot, its process, its link or its
+    host leaves the other with no fresh estimate, so it safe-stops (``network.link_timeout``)
+    or drives on its own predictions (eq. 21) until the estimates are older than ``max_age``.
+
+    hosts: robot id -> host name (a deployment's ``--only`` split); then a robot whose
+    in-neighbours all run on one other host is named too (cutting that host's cable leaves it
+    alone). Robots with no in-neighbour at all are left to the strong-connectivity warning;
+    proximity graphs depend on the motion and are not checked."""
+    intervals = m.topology.intervals(m.duration)
+    out: list[str] = []
+    stop = (f"with network.link_timeout {m.link_timeout:g} s it then safe-stops" if m.link_timeout is not None
+            else "it then drives on its own predictions (eq. 21) until its estimates are older than "
+                 f"network.max_age {m.max_age:g} s")
+    for ks in _groups(intervals):
+        g = intervals[ks[0]][2]
+        if g.proximity is not None:
+            continue
+        ins: dict[int, list[int]] = {}
+        for j, i in g.edges:
+            ins.setdefault(i, []).append(j)
+        named = "" if g.name.startswith("topology[") else f" ({g.name})"
+        label = f"{_indices(ks)}{named} {_spans([(intervals[k][0], intervals[k][1]) for k in ks])}"
+        alone = sorted((i, js[0]) for i, js in ins.items() if len(js) == 1)
+        if alone:
+            pairs = [f"{j}->{i}" for i, j in alone]
+            shown = ", ".join(pairs) if len(pairs) <= 8 else ", ".join(pairs[:6]) + f", ... ({len(pairs)} robots)"
+            who = "every robot hears" if len(alone) == m.n_robots else \
+                f"robot{'s' if len(alone) > 1 else ''} {_ids([i for i, _ in alone])} hear{'' if len(alone) > 1 else 's'}"
+            out.append(f"{label}: {who} a single in-neighbour ({shown}): if that robot, its link or its host "
+                       f"is lost, the robot it feeds has no fresh estimate; {stop}; a graph with two in-neighbours "
+                       "per robot (e.g. preset: bidirectional_line or complete) survives one loss")
+        if hosts:
+            by_host: dict[str, list[tuple[int, str]]] = {}
+            for i, js in sorted(ins.items()):
+                hs = {hosts.get(j) for j in js}
+                if len(js) > 1 and len(hs) == 1 and None not in hs and hs != {hosts.get(i)}:
+                    h = next(iter(hs))
+                    by_host.setdefault(str(h), []).append((i, str(h)))
+            for h, items in by_host.items():
+                ids = [i for i, _ in items]
+                out.append(f"{label}: host {h} runs every in-neighbour of robot{'s' if len(ids) > 1 else ''} "
+                           f"{_ids(ids)} (on other hosts): if host {h} or its link is lost, "
+                           f"{'they have' if len(ids) > 1 else 'it has'} no fresh estimate; {stop}")
+    return out
 
 
 def _path_line(m: Mission) -> str:

@@ -221,3 +221,40 @@ def test_check_warns_of_a_blend_that_brings_robots_nearer_than_the_bodies_allow(
     raw["plant"]["avoidance"] = True
     assert main(["check", "--strict", str(write(tmp_path, raw))]) == 1
     assert "warning: feasibility: formation[1] (circle) blends in" in capsys.readouterr().out
+
+
+def test_check_names_a_robot_whose_only_in_neighbour_is_one_robot_or_one_host(tmp_path, capsys):
+    raw = yaml.safe_load((CONFIGS / "experiment1.yaml").read_text())
+    # A directed ring: every robot hears one robot. Without link_timeout: information.
+    rep = checks.check(parse(copy.deepcopy(raw)))
+    assert not any(w.startswith("resilience:") for w in rep.warnings)
+    info = [line for line in rep.lines if "a single in-neighbour" in line]
+    assert len(info) == 2  # the ring and the reverse ring
+    assert info[0].startswith("information: topology[0] [0, 57) s: every robot hears a single in-neighbour "
+                              "(4->0, 0->1, 1->2, 2->3, 3->4)")
+    assert "(1->0, 2->1, 3->2, 4->3, 0->4)" in info[1]
+    # With link_timeout the robot stops when it is lost: a warning, and --strict fails.
+    raw["network"] = {"link_timeout": 2}
+    ws = [w for w in checks.check(parse(copy.deepcopy(raw))).warnings if w.startswith("resilience:")]
+    assert len(ws) == 2
+    assert "with network.link_timeout 2 s it then safe-stops" in ws[0]
+    assert main(["check", "--strict", str(write(tmp_path, raw))]) == 1
+    assert "warning: resilience: topology[0] [0, 57) s: every robot hears" in capsys.readouterr().out
+    # Only robot 4 hears one robot (3); every other robot hears two.
+    edges = [[j, i] for i in range(4) for j in range(5) if j != i and (i - j) % 5 in (1, 2)] + [[3, 4]]
+    raw["topology"] = [{"at": 0, "edges": edges}]
+    m = parse(copy.deepcopy(raw))
+    (w,) = checks.single_in_neighbours(m)
+    assert w.startswith("topology[0] [0, 130) s: robot 4 hears a single in-neighbour (3->4):")
+    # Two in-neighbours per robot: nothing by robot; by host, robot 4's two (2, 3) on host b.
+    edges[-1:] = [[2, 4], [3, 4]]
+    raw["topology"] = [{"at": 0, "edges": edges}]
+    m = parse(copy.deepcopy(raw))
+    assert checks.single_in_neighbours(m) == []
+    hosts = {0: "a", 1: "c", 2: "b", 3: "b", 4: "c"}
+    (w,) = checks.single_in_neighbours(m, hosts)
+    assert w.startswith("topology[0] [0, 130) s: host b runs every in-neighbour of robot 4 (on other hosts)")
+    # In-neighbours on the robot's own host go down with it: not named.
+    assert not any("robot 4 " in w for w in checks.single_in_neighbours(m, {**hosts, 4: "b"}))
+    raw["topology"] = [{"at": 0, "preset": "complete"}]
+    assert checks.single_in_neighbours(parse(copy.deepcopy(raw)), hosts) == []
