@@ -350,6 +350,15 @@ class Agent:
         if self.clock is not None:
             log.info("robot %d: clock offset to the launcher %+.3f ms (round trip %.3f ms, %d rounds)",
                      self.robot_id, 1e3 * self.clock.offset_s, 1e3 * self.clock.rtt_s, self.clock.rounds)
+            # The launcher answers: a router that lets us through answers our own hello too.
+            if not await asyncio.to_thread(deploy.identity_allowed, session, self.mission.fleet, self.robot_id,
+                                           key=self.cfg.fleet_key):
+                raise FleetError(
+                    f"robot {self.robot_id}: denied by the router's access control: the launcher answered "
+                    f"{deploy.clock_key(self.mission.fleet)} but not {deploy.hello_key(self.mission.fleet, self.robot_id)}, "
+                    f"which only robot {self.robot_id}'s identity may query; this process's certificate (or "
+                    f"username) is not robot-{self.robot_id}'s: give it certs/robot-{self.robot_id}.pem and "
+                    f".key (docs/security.md)")
         fleet = self.mission.fleet
         # Subscribed before the standby wait: the start repeated meanwhile is there at once.
         self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"))

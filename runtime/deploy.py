@@ -41,6 +41,12 @@ def clock_key(fleet: str) -> str:
     return keys.ctl_key(fleet, "clock")
 
 
+def hello_key(fleet: str, robot: int | str) -> str:
+    """Where robot ``robot`` proves to itself that the router lets it speak as that robot: the
+    router's access control lets only robot ``robot``'s identity query it (runtime/security.py)."""
+    return keys.ctl_key(fleet, f"hello/{robot}")
+
+
 def query_payload(nonce: bytes) -> bytes:
     """What a querier sends with a ``ctl/mission`` or ``ctl/clock`` query."""
     return msgpack.packb({"v": envelope.PROTOCOL_VERSION, "nonce": nonce}, use_bin_type=True)
@@ -91,6 +97,7 @@ class MissionServer:
         self._queryables = [
             session.declare_queryable(mission_key(fleet), _direct(self._on_mission)),
             session.declare_queryable(clock_key(fleet), _direct(self._on_clock)),
+            session.declare_queryable(hello_key(fleet, "*"), _direct(self._on_hello)),
         ]
 
     def mission_reply(self, nonce: bytes) -> bytes:
@@ -119,6 +126,11 @@ class MissionServer:
 
     def _on_clock(self, query: Any) -> None:
         self._answer(query, clock_key(self._fleet), self.clock_reply)
+
+    def _on_hello(self, query: Any) -> None:
+        key = str(query.key_expr)
+        self._answer(query, key, lambda nonce: envelope.encode_control(
+            "hello", self._fleet, self.run, {"nonce": nonce, "key": key}, self._key))
 
     def close(self) -> None:
         for q in self._queryables:
@@ -164,6 +176,23 @@ def fetch_mission(session: Any, fleet: str, *, sha256: str | None = None, key: b
         time.sleep(0.2)
     raise FleetError(f"fleet {fleet}: cannot fetch the mission from {mission_key(fleet)} within "
                      f"{timeout:g} s ({problem})")
+
+
+def identity_allowed(session: Any, fleet: str, robot: int, *, key: bytes | None = None,
+                     timeout: float = 2.0, rounds: int = 3) -> bool:
+    """True when the launcher answers robot ``robot``'s ``ctl/hello/<robot>`` query (up to
+    ``rounds`` tries of ``timeout`` [s]). Only robot ``robot``'s identity may make that query
+    under the router's access control, so with the launcher answering ``ctl/clock`` (which
+    every identity may query) no answer here means the router denied this identity."""
+    for _ in range(rounds):
+        nonce = auth.new_nonce()
+        for payload in _get(session, hello_key(fleet, robot), timeout, nonce):
+            try:
+                check_reply(payload, "hello", fleet, nonce, key)
+            except Reject:
+                continue
+            return True
+    return False
 
 
 @dataclass(frozen=True)

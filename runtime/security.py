@@ -271,8 +271,10 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
     - robot ``i`` (subject ``robot-i``) may put only on ``F/est/i``, ``F/truth/i``,
       ``F/status/i``, declare only the liveliness token ``F/alive/i``, and answer queries
       only on ``F/rec/i`` (its recording, fetched by the launcher at the end);
+    - robot ``i`` alone may query ``F/ctl/hello/i`` (the launcher answers: the agent learns
+      that the router took it for robot ``i``);
     - every robot and the launcher may subscribe (data and liveliness) to ``F/**``,
-      query ``F/ctl/**`` and ``ping_key`` (the hub's diagnostic), and receive
+      query ``F/ctl/mission``, ``F/ctl/clock`` and ``ping_key`` (the hub's diagnostic), and receive
       everything the router forwards on ``F/**`` and ``ping_key``;
     - the launcher (subject ``launcher``) may put on ``F/ctl/**``, answer queries
       there (declare a queryable, reply), declare its liveliness token there
@@ -282,7 +284,7 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
 
     ``subjects``: identities by certificate common name (``"cert"``, needs mutual
     TLS), by username (``"user"``) or both at once (``"both"``: a client needs the
-    certificate *and* the username). The rule count is ``4 * robots + 6``.
+    certificate *and* the username). The rule count is ``5 * robots + 6``.
     """
     if not isinstance(robots, int) or robots < 1:
         raise MissionError("robots", f"expected an integer >= 1, got {robots!r}")
@@ -295,7 +297,8 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
     rules = [
         _rule("fleet-subscribe", "ingress",
               ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"], [fleet_all]),
-        _rule("fleet-query-ctl", "ingress", ["query"], [ctl_all, ping_key]),
+        _rule("fleet-query-ctl", "ingress", ["query"], [keys.ctl_key(fleet, "mission"), keys.ctl_key(fleet, "clock"),
+                                                        ping_key]),
         _rule("fleet-receive", "egress",
               ["put", "liveliness_token", "declare_subscriber", "declare_queryable", "reply"],
               [fleet_all, ping_key]),
@@ -316,10 +319,12 @@ def access_control(fleet: str, robots: int, *, subjects: SubjectKind = "cert",
         # At the end, a robot on another host serves its recording to the launcher (runtime/fetch.py).
         rules.append(_rule(f"{ident}-serve", "ingress", ["declare_queryable", "reply"], [keys.recording_key(fleet, i)]))
         rules.append(_rule(f"{ident}-asked", "egress", ["query"], [keys.recording_key(fleet, i)]))
+        # Its own hello: an agent learns that the router took it for robot i (runtime/deploy.py).
+        rules.append(_rule(f"{ident}-hello", "ingress", ["query"], [keys.ctl_key(fleet, f"hello/{i}")]))
         subj.append(_subject(ident, subjects))
         policies.append({"id": ident, "subjects": [ident],
                          "rules": [*shared, f"{ident}-publish", f"{ident}-alive", f"{ident}-serve",
-                                   f"{ident}-asked"]})
+                                   f"{ident}-asked", f"{ident}-hello"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subj,
             "policies": policies}
 

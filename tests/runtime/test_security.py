@@ -413,7 +413,11 @@ def test_acl_robot_puts_only_its_own_keys(n: int, i: int, j: int, kind: str) -> 
     assert _permits(subs, "fleet/exp/ctl/start")
     assert not _permits(subs, f"fleet/other/est/{j}")
     assert not _permits(subs, "@/x/router")
-    assert len(acl["rules"]) == 4 * n + 6
+    # Only robot j may query its hello (the agent's proof that the router took it for robot j).
+    queries = _allowed(acl, robot_identity(i), "ingress", "query")
+    assert _permits(queries, f"fleet/exp/ctl/hello/{j}") == (i == j)
+    assert _permits(queries, "fleet/exp/ctl/clock")
+    assert len(acl["rules"]) == 5 * n + 6
 
 
 def test_acl_launcher_controls_and_robots_do_not() -> None:
@@ -749,3 +753,64 @@ def test_fleet_certs_makes_every_credential_with_safe_modes(tmp_path: Path) -> N
     assert main(["certs", "--out", str(out), "--robots", "2"]) == 0
     assert auth.load_key(key_file) == key
     assert main(["certs", "--out", str(out / "bad"), "--robots", "0"]) == 2
+
+
+# ------------------------------------------------------- an identity the ACL refuses says so
+
+
+@contextmanager
+def launcher_serving(hub: Hub, certs) -> Iterator[None]:
+    """A launcher's session (its own certificate) answering ctl/mission, ctl/clock and ctl/hello/*."""
+    from runtime import deploy
+
+    launcher = client_session(hub, mtls_spec(certs, "launcher"))
+    server = deploy.MissionServer(launcher, FLEET, "name: x\n", run=7)
+    try:
+        yield
+    finally:
+        server.close()
+        close_session(launcher)
+
+
+@net
+def test_only_the_robots_own_identity_gets_its_hello_answered(acl_mtls_hub: Hub, mtls_hub: Hub, certs) -> None:
+    from runtime import deploy
+
+    for hub, acl in ((acl_mtls_hub, True), (mtls_hub, False)):
+        with launcher_serving(hub, certs):
+            r1 = client_session(hub, mtls_spec(certs, "robot-1"))
+            try:
+                # The router is reachable and the launcher answers every identity's clock query ...
+                assert holds_within(lambda s=r1: deploy.measure_clock_offset(s, FLEET, rounds=1) is not None, 5.0)
+                assert deploy.identity_allowed(r1, FLEET, 1, timeout=1.0)
+                # ... but robot 1's certificate gets robot 0's hello answered only without the ACL.
+                assert deploy.identity_allowed(r1, FLEET, 0, timeout=0.5, rounds=2) is not acl
+            finally:
+                close_session(r1)
+
+
+@net
+def test_an_agent_with_another_robots_certificate_is_told_the_acl_denied_it(acl_mtls_hub: Hub, certs,
+                                                                             tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    import yaml
+
+    raw = yaml.safe_load((ROOT / "configs" / "quick.yaml").read_text())
+    raw.update({"name": "f", "fleet": FLEET, "topology": [{"at": 0, "preset": "complete"}]})
+    raw["robots"] = {"count": ROBOTS, "dims": 2, "initial": [[0.0, 0.0], [0.4, -0.2], [0.1, 0.5]]}
+    mission = tmp_path / "m.yaml"
+    mission.write_text(yaml.safe_dump(raw))
+    r1 = certs["robot-1"]
+    with launcher_serving(acl_mtls_hub, certs):
+        proc = subprocess.run(
+            [sys.executable, "-m", "runtime", "agent", "--mission", str(mission), "--id", "0", "--connect",
+             acl_mtls_hub.endpoint, "--tls-ca", str(certs.ca), "--tls-cert", str(r1.cert), "--tls-key", str(r1.key),
+             "--mtls", "--out", str(tmp_path / "out")],
+            capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 2, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "robot 0: denied by the router's access control" in last, proc.stderr
+    assert f"fleet/{FLEET}/ctl/hello/0" in last
+    assert "alive" not in proc.stderr.replace("denied", "")  # it never said it was alive
