@@ -30,3 +30,17 @@ def test_transport_settings_table_is_the_code() -> None:
 def test_launcher_timeout_default_is_documented() -> None:
     text = _text("protocol.md") + _text("deploy.md") + _text("reliability.md")
     assert f"`--launcher-timeout` ({agent.LAUNCHER_TIMEOUT_S:g} s by default" in text
+
+
+def test_the_example_robot_files_reconnect_like_an_agents_own_session() -> None:
+    """configs/hosts/robot*.json5 bound one handshake as ``fleet agent --connect`` does: with
+    Zenoh's 10 s default a robot whose cable came back waited up to 10 s over UDP (7.0-7.1 s
+    measured with tools/rejoin.py, against 0.04-1.9 s with 2 s)."""
+    import json
+
+    import zenoh
+
+    for name in ("robot.json5", "robot-mtls.json5"):
+        cfg = zenoh.Config.from_file(str(ROOT / "configs" / "hosts" / name))
+        assert json.loads(cfg.get_json("transport/unicast/open_timeout")) == zenohcfg.OPEN_TIMEOUT_MS, name
+        assert json.loads(cfg.get_json("connect/retry")) == zenohcfg._RETRY, name
