@@ -34,8 +34,8 @@ def test_launcher_timeout_default_is_documented() -> None:
 
 def test_the_example_robot_files_reconnect_like_an_agents_own_session() -> None:
     """configs/hosts/robot*.json5 bound one handshake as ``fleet agent --connect`` does: with
-    Zenoh's 10 s default a robot whose cable came back waited up to 10 s over UDP (7.0-7.1 s
-    measured with tools/rejoin.py, against 0.04-1.9 s with 2 s)."""
+    Zenoh's 10 s default a robot whose cable came back waited up to 10 s over UDP (4.97-7.04 s
+    measured with tools/rejoin.py, against 0.45-1.91 s with 2 s: docs/deploy.md)."""
     import json
 
     import zenoh
