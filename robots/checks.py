@@ -11,7 +11,9 @@ Warnings come ranked: first what the robots cannot do (feasibility: a formation
 tighter than the bodies and the avoidance distance, a reference that leaves the
 arena, desired speeds beyond the wheels; then a run beyond the size bounds), then where
 the paper's assumptions fail (graphs not strongly connected or not balanced while
-switching, an unstable discretisation). The sufficient gain conditions are very
+switching, an unstable discretisation), then where one robot is the only in-neighbour of
+another while ``network.link_timeout`` makes the other stop when it is lost (without it,
+information). The sufficient gain conditions are very
 conservative: not meeting them is information, printed last among the report's
 lines, not a warning (``--strict`` does not fail on it).
 """
@@ -96,11 +98,18 @@ def check(mission: Mission) -> CheckReport:
         size.append(f"allow_large: the run is beyond the bounds of a mission ({MAX_TICKS} ticks, "
                            f"a recording of {_bytes(MAX_RECORD_BYTES)}); the summary at the end of a run "
                            "reads the whole recording into memory")
+    single = single_in_neighbours(m)
+    if m.link_timeout is not None:  # such a robot stops: a warning
+        resilience = single
+    else:  # it drives on its own predictions until the estimates are too old: information
+        resilience = []
+        info.extend(f"information: {w}" for w in single)
     rep.lines.extend(info)
     rep.lines.extend(random_loss_information(m))
     rep.warnings.extend(f"feasibility: {w}" for w in feasibility)
     rep.warnings.extend(size)
     rep.warnings.extend(f"paper's assumptions: {w}" for w in assumptions)
+    rep.warnings.extend(f"resilience: {w}" for w in resilience)
     return rep
 
 
@@ -148,6 +157,54 @@ _SAID_PER_GRAPH = ("the graph available is not strongly connected",
                    "the graph available is not balanced while the topology switches")
 """Reasons of :func:`assumption_violations` that come from the schedule's graphs alone (no
 fault, partition or stopped robot): the per-graph warnings already give them."""
+
+
+def single_in_neighbours(m: Mission, hosts: dict[int, str] | None = None) -> list[str]:
+    """Where one robot is the only in-neighbour of another (one line per distinct graph of the
+    schedule, identical intervals grouped): losing that robot, its process, its link or its
+    host leaves the other with no fresh estimate, so it safe-stops (``network.link_timeout``)
+    or drives on its own predictions (eq. 21) until the estimates are older than ``max_age``.
+
+    hosts: robot id -> host name (a deployment's ``--only`` split); then a robot whose
+    in-neighbours all run on one other host is named too (cutting that host's cable leaves it
+    alone). Robots with no in-neighbour at all are left to the strong-connectivity warning;
+    proximity graphs depend on the motion and are not checked."""
+    intervals = m.topology.intervals(m.duration)
+    out: list[str] = []
+    stop = (f"with network.link_timeout {m.link_timeout:g} s it then safe-stops" if m.link_timeout is not None
+            else "it then drives on its own predictions (eq. 21) until its estimates are older than "
+                 f"network.max_age {m.max_age:g} s")
+    for ks in _groups(intervals):
+        g = intervals[ks[0]][2]
+        if g.proximity is not None:
+            continue
+        ins: dict[int, list[int]] = {}
+        for j, i in g.edges:
+            ins.setdefault(i, []).append(j)
+        named = "" if g.name.startswith("topology[") else f" ({g.name})"
+        label = f"{_indices(ks)}{named} {_spans([(intervals[k][0], intervals[k][1]) for k in ks])}"
+        alone = sorted((i, js[0]) for i, js in ins.items() if len(js) == 1)
+        if alone:
+            pairs = [f"{j}->{i}" for i, j in alone]
+            shown = ", ".join(pairs) if len(pairs) <= 8 else ", ".join(pairs[:6]) + f", ... ({len(pairs)} robots)"
+            who = "every robot hears" if len(alone) == m.n_robots else \
+                f"robot{'s' if len(alone) > 1 else ''} {_ids([i for i, _ in alone])} hear{'' if len(alone) > 1 else 's'}"
+            out.append(f"{label}: {who} a single in-neighbour ({shown}): if that robot, its link or its host "
+                       f"is lost, the robot it feeds has no fresh estimate; {stop}; a graph with two in-neighbours "
+                       "per robot (e.g. preset: bidirectional_line or complete) survives one loss")
+        if hosts:
+            by_host: dict[str, list[tuple[int, str]]] = {}
+            for i, js in sorted(ins.items()):
+                hs = {hosts.get(j) for j in js}
+                if len(js) > 1 and len(hs) == 1 and None not in hs and hs != {hosts.get(i)}:
+                    h = next(iter(hs))
+                    by_host.setdefault(str(h), []).append((i, str(h)))
+            for h, items in by_host.items():
+                ids = [i for i, _ in items]
+                out.append(f"{label}: host {h} runs every in-neighbour of robot{'s' if len(ids) > 1 else ''} "
+                           f"{_ids(ids)} (on other hosts): if host {h} or its link is lost, "
+                           f"{'they have' if len(ids) > 1 else 'it has'} no fresh estimate; {stop}")
+    return out
 
 
 def _path_line(m: Mission) -> str:
@@ -213,7 +270,7 @@ def _sample_times(m: Mission) -> np.ndarray:
 
 def feasibility_warnings(m: Mission) -> list[str]:
     """What a unicycle fleet cannot do as asked: a formation tighter than the bodies plus the
-    avoidance distance, desired positions outside the arena (or nearer a wall or obstacle than
+    avoidance distance (settled, or while two formations blend), desired positions outside the arena (or nearer a wall or obstacle than
     a body radius), desired speeds beyond the wheels. Empty for point robots."""
     if m.plant.model != "unicycle":
         return []
@@ -237,6 +294,7 @@ def feasibility_warnings(m: Mission) -> list[str]:
                    if av is not None else "")
             out.append(f"formation[{k}] ({e.kind}, from {e.at:g} s) puts robots {min(i, j)} and {max(i, j)} "
                        f"{dmin:.3g} m apart, centre to centre; {why}")
+    out.extend(_blend_warnings(m, 2.0 * r, need, av.distance if av is not None else None))
     ts = _sample_times(m)
     arena = ARENAS[m.plant.arena]
     pos = np.empty((len(ts), m.n_robots, 2))
@@ -272,6 +330,60 @@ def feasibility_warnings(m: Mission) -> list[str]:
     if m.law.kind == "scaled" and m.max_speed is not None and m.max_speed > robot.max_wheel_speed * (1 + 1e-9):
         out.append(f"control.max_speed {m.max_speed:g} m/s is above the wheels' {robot.max_wheel_speed:g} m/s: "
                    "the wheels, not the scaled law (eq. 46), bound the robots' speed")
+    return out
+
+
+def _closest(p: np.ndarray) -> tuple[float, int, int]:
+    """(distance, i, j), i < j, of the closest pair of rows of p (M, 2)."""
+    d = np.hypot(p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1])
+    d[np.diag_indices(len(p))] = np.inf
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    return float(d[i, j]), int(min(i, j)), int(max(i, j))
+
+
+def _blend_warnings(m: Mission, body: float, need: float, distance: float | None) -> list[str]:
+    """Formation blends during which two robots come nearer than ``need`` (two body radii plus
+    the avoidance distance) and nearer than in either shape blended between: the blended
+    offsets (1 - w) P_{k-1} + w P_k are sampled over the blend (w from the smoothstep of
+    :meth:`FormationReference.phase`), and, between two samples, the pair's exact closest
+    approach (the distance is convex in w) is found. The rotation by the heading keeps
+    distances, so the body-frame offsets decide."""
+    form = m.reference.formation
+    out: list[str] = []
+    for k in range(1, len(form.entries)):
+        e = form.entries[k]
+        if e.blend <= 0.0 or m.n_robots < 2:
+            continue
+        q = np.asarray(form.entries[k - 1].offsets, dtype=float)[:, :2]
+        p = np.asarray(e.offsets, dtype=float)[:, :2]
+        ends = min(_closest(q)[0], _closest(p)[0])
+        # Sampled in time (every min(T, 0.1) s of the blend, at least 50 samples) ...
+        ts = np.linspace(e.at, e.at + e.blend, max(50, int(np.ceil(e.blend / min(m.sample_time, 0.1))) + 1))
+        best = (np.inf, 0, 0, e.at)
+        for t in ts:
+            dmin, i, j = _closest(np.asarray(form.offsets_at(float(t))[0], dtype=float)[:, :2])
+            if dmin < best[0]:
+                best = (dmin, i, j, float(t))
+        # ... and, per pair, the exact minimum of |a + w b| over w in [0, 1].
+        a = q[:, None, :] - q[None, :, :]
+        b = (p[:, None, :] - p[None, :, :]) - a
+        bb = np.einsum("ijk,ijk->ij", b, b)
+        w = np.clip(-np.einsum("ijk,ijk->ij", a, b) / np.where(bb > 0, bb, 1.0), 0.0, 1.0)
+        d = np.linalg.norm(a + w[..., None] * b, axis=-1)
+        d[np.diag_indices(len(p))] = np.inf
+        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        if float(d[i, j]) < best[0] - 1e-12:
+            tau = 0.5 - np.sin(np.arcsin(1.0 - 2.0 * float(w[i, j])) / 3.0)  # inverse smoothstep
+            best = (float(d[i, j]), int(min(i, j)), int(max(i, j)), e.at + float(tau) * e.blend)
+        dmin, i, j, t = best
+        if dmin >= need or dmin >= ends - 1e-9:
+            continue
+        why = (f"the bodies ({body:g} m across) overlap there" if dmin < body else
+               f"the bodies ({body:g} m across) plus the avoidance distance ({distance:g} m) need "
+               f"{need:.3g} m: avoidance pushes them apart and the formation error grows during the blend")
+        out.append(f"formation[{k}] ({e.kind}) blends in from {e.at:g} s over {e.blend:g} s and brings robots "
+                   f"{i} and {j} {dmin if dmin >= 5e-4 else 0:.3g} m apart, centre to centre, at {t:.4g} s (the shapes blended keep "
+                   f"{ends:.3g} m); {why}; reassign the places (e.g. circle slots) or lengthen the spacing")
     return out
 
 

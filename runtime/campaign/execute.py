@@ -144,8 +144,8 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
     paired_failed = False
     if camp.references:
         paired_failed = _pair(camp, out_dir, ordered, ref_outcomes, refs, notes, echo)
-    if camp.metrics is not None:
-        paired_failed = _app_metrics(camp, out_dir, ordered, notes, echo) or paired_failed
+    # The app's metrics of every run (contacts, ...), and those the campaign names in metrics:.
+    paired_failed = _app_metrics(camp, out_dir, ordered, notes, echo) or paired_failed
     # The application's columns from each summary.json (optional: else only the network's).
     app_columns = getattr(_app(camp), "summary_metrics", None)
     rows, columns = build_rows(camp, ordered, app_columns)
@@ -204,7 +204,7 @@ def _pair(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], ref_outcome
 def _app_metrics(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], notes: list[str],
                  echo: TextIO) -> bool:
     """Fill each ok outcome's ``metrics``; return True if one could not be computed."""
-    compute = _app(camp).campaign_metrics  # type: ignore[attr-defined]
+    compute = getattr(_app(camp), "campaign_metrics", lambda _d, _s: {})
     bad = False
     for o in ordered:
         if not o.ok:

@@ -8,6 +8,7 @@ import copy
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -190,3 +191,72 @@ def test_a_mission_that_ends_before_the_centroid_arrives_says_so():
     lines = checks.check(parse(unicycle_mission(duration=60.0))).lines
     assert any(re.fullmatch(r"centroid path: 4\.999 m, the centroid arrives at t = 142\.5 s, after the mission "
                             r"ends \(60 s\): it covers [\d.]+ m of 4\.999 m", line) for line in lines)
+
+
+def test_check_warns_of_a_blend_that_brings_robots_nearer_than_the_bodies_allow(tmp_path, capsys):
+    # Experiment 2's line-to-circle blend: with robot k at corner k two robots cross (the
+    # settled line and circle keep 0.4 m and 0.59 m); the shipped slots keep them apart.
+    raw = yaml.safe_load((CONFIGS / "experiment2_unicycle.yaml").read_text())
+    assert feasibility(raw) == []
+    circle = raw["formation"][1]["shape"]
+    del circle["slots"], circle["phase_deg"]
+    ws = feasibility(raw)
+    assert len(ws) == 1
+    m = re.fullmatch(r"feasibility: formation\[1\] \(circle\) blends in from 90 s over 30 s and brings robots "
+                     r"(\d) and (\d) (\S+) m apart, centre to centre, at (\S+) s \(the shapes blended keep 0.4 m\); "
+                     r"the bodies \(0.13 m across\) overlap there; .*", ws[0])
+    assert m, ws[0]
+    i, j, d, t = int(m[1]), int(m[2]), float(m[3]), float(m[4])
+    assert 90 < t < 120
+    assert d < 2 * R
+    # The reported approach is the blended reference's own, at the time given.
+    mission = parse(copy.deepcopy(raw))
+    p = mission.reference.formation.offsets_at(t)[0]
+    assert float(np.hypot(*(p[i, :2] - p[j, :2]))) == pytest.approx(d, abs=1e-3)
+    # Nearer than the avoidance distance but clear of the bodies: the avoidance is named.
+    circle["phase_deg"] = 180
+    ws = feasibility(raw)
+    assert len(ws) == 1
+    assert "plus the avoidance distance (0.1 m) need 0.23 m" in ws[0]
+    raw["plant"]["avoidance"] = False
+    assert feasibility(raw) == []                     # 0.147 m > 0.13 m: the bodies pass
+    raw["plant"]["avoidance"] = True
+    assert main(["check", "--strict", str(write(tmp_path, raw))]) == 1
+    assert "warning: feasibility: formation[1] (circle) blends in" in capsys.readouterr().out
+
+
+def test_check_names_a_robot_whose_only_in_neighbour_is_one_robot_or_one_host(tmp_path, capsys):
+    raw = yaml.safe_load((CONFIGS / "experiment1.yaml").read_text())
+    # A directed ring: every robot hears one robot. Without link_timeout: information.
+    rep = checks.check(parse(copy.deepcopy(raw)))
+    assert not any(w.startswith("resilience:") for w in rep.warnings)
+    info = [line for line in rep.lines if "a single in-neighbour" in line]
+    assert len(info) == 2  # the ring and the reverse ring
+    assert info[0].startswith("information: topology[0] [0, 57) s: every robot hears a single in-neighbour "
+                              "(4->0, 0->1, 1->2, 2->3, 3->4)")
+    assert "(1->0, 2->1, 3->2, 4->3, 0->4)" in info[1]
+    # With link_timeout the robot stops when it is lost: a warning, and --strict fails.
+    raw["network"] = {"link_timeout": 2}
+    ws = [w for w in checks.check(parse(copy.deepcopy(raw))).warnings if w.startswith("resilience:")]
+    assert len(ws) == 2
+    assert "with network.link_timeout 2 s it then safe-stops" in ws[0]
+    assert main(["check", "--strict", str(write(tmp_path, raw))]) == 1
+    assert "warning: resilience: topology[0] [0, 57) s: every robot hears" in capsys.readouterr().out
+    # Only robot 4 hears one robot (3); every other robot hears two.
+    edges = [[j, i] for i in range(4) for j in range(5) if j != i and (i - j) % 5 in (1, 2)] + [[3, 4]]
+    raw["topology"] = [{"at": 0, "edges": edges}]
+    m = parse(copy.deepcopy(raw))
+    (w,) = checks.single_in_neighbours(m)
+    assert w.startswith("topology[0] [0, 130) s: robot 4 hears a single in-neighbour (3->4):")
+    # Two in-neighbours per robot: nothing by robot; by host, robot 4's two (2, 3) on host b.
+    edges[-1:] = [[2, 4], [3, 4]]
+    raw["topology"] = [{"at": 0, "edges": edges}]
+    m = parse(copy.deepcopy(raw))
+    assert checks.single_in_neighbours(m) == []
+    hosts = {0: "a", 1: "c", 2: "b", 3: "b", 4: "c"}
+    (w,) = checks.single_in_neighbours(m, hosts)
+    assert w.startswith("topology[0] [0, 130) s: host b runs every in-neighbour of robot 4 (on other hosts)")
+    # In-neighbours on the robot's own host go down with it: not named.
+    assert not any("robot 4 " in w for w in checks.single_in_neighbours(m, {**hosts, 4: "b"}))
+    raw["topology"] = [{"at": 0, "preset": "complete"}]
+    assert checks.single_in_neighbours(parse(copy.deepcopy(raw)), hosts) == []
