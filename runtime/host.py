@@ -50,7 +50,7 @@ def needs_truth(mission: MissionLike) -> bool:
     return mission.run_spec().shares_truth
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class TickEvent:
     """One tick the loop went through, handed to its host's ``on_tick``."""
 

@@ -155,8 +155,14 @@ class RobotTally:
             self.fault_parts.append(self.last.get("faults", {}))
             for j, c in self.last.get("accepted_per_sender", {}).items():
                 self.accepted_before[j] += int(c)
-        self.last = {key: v for key, v in tk.items() if key != "record"}
-        self.last_record = tk["record"]
+        self.last = {key: v for key, v in tk.items() if key != "record"} if "record" in tk else tk
+        self.last_record = tk.get("record")
+
+    def end_process(self, counters: Mapping[str, Any]) -> None:
+        """The process whose ticks were added has ended; ``counters``: its final per-sender counts
+        (``accepted_per_sender``, ``expected_per_sender``), for a host that tallies its link
+        records as it makes them instead of whole tick records."""
+        self.last = {**self.last, **counters}
 
 
 class RobotStream(RobotTally):

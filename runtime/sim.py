@@ -21,7 +21,7 @@ import numpy as np
 from runtime import rundir
 from runtime.app import App, MissionLike, TickOutput
 from runtime.clock import LockstepClock
-from runtime.host import RobotHost, TickEvent, tick_record
+from runtime.host import RobotHost, TickEvent
 from runtime.merge import (
     EVENTS_TOPIC,
     TOPOLOGY_TOPIC,
@@ -55,6 +55,15 @@ def sim_run_id(seed: int) -> int:
     """The run id of a simulated fleet, from its seed (a launcher draws one at random); results
     do not depend on it."""
     return int(np.random.default_rng([seed, 515151]).integers(1, 2**63))
+
+
+def _run(main: Any) -> None:
+    try:
+        import uvloop  # cheaper wake-ups than the default loop: one per robot and tick
+    except ImportError:
+        asyncio.run(main)
+        return
+    uvloop.run(main)
 
 
 class _Fleet:
@@ -130,10 +139,19 @@ class _Fleet:
                 host = self.hosts[i]
                 if host is not None:  # killed now: the process is gone, the robot stays put
                     self._event(k * T, "kill", i, f"robot {i} killed")
-                    host.close()
+                    self._end(i, host)
                     self.hosts[i] = None
                 self._through(k, i, None)
                 k += 1
+
+    def _end(self, i: int, host: RobotHost) -> None:
+        """Robot i's process ``host`` ends (killed, or at the end of the mission)."""
+        inbox = host.inbox
+        self.tallies[i].end_process({
+            "accepted_per_sender": {str(j): c for j, c in sorted(inbox.per_sender.items())},
+            "expected_per_sender": {str(j): inbox.expected(j) for j in sorted(inbox.per_sender)},
+        })
+        host.close()
 
     def _event(self, t: float, kind: str, robot: int, detail: str) -> None:
         self.rec.write(EVENTS_TOPIC, t, {"t": t, "kind": kind, "robot": robot, "detail": detail})
@@ -143,7 +161,7 @@ class _Fleet:
             self._event(ev.t, "stall", i, f"robot {i} stalled")
         self.last_record[i] = ev.out.record
         link = host.link_record(ev.t, 0.0)
-        self.tallies[i].add(ev.k, tick_record(ev.k, ev.t, math.nan if ev.held else 0.0, host, ev.out))
+        self.tallies[i].add(ev.k, {**link, "lateness": math.nan} if ev.held else link)  # held: nothing sent
         self.links_k.setdefault(ev.k, [None] * self.n)[i] = link
         self.rec.write(link_topic(i), ev.t, link)
         self._through(ev.k, i, ev.out)
@@ -186,10 +204,10 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
             if f.kind == "clock_offset":
                 rec.write(EVENTS_TOPIC, 0.0, {"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()})
         fleet = _Fleet(app, mission, rec, bar)
-        asyncio.run(fleet.run())
-    live = [h for h in fleet.hosts if h is not None]
-    for h in live:
-        h.close()
+        _run(fleet.run())
+    for i, h in enumerate(fleet.hosts):
+        if h is not None:
+            fleet._end(i, h)
     if rec.error is not None:  # the simulation ran to its end, its recording did not: no summary
         raise RecordingError(rec.path, rec.error, rec.dropped)
     wall = time.perf_counter() - t_wall
