@@ -247,7 +247,7 @@ def test_check_names_a_robot_whose_only_in_neighbour_is_one_robot_or_one_host(tm
     raw["topology"] = [{"at": 0, "edges": edges}]
     m = parse(copy.deepcopy(raw))
     (w,) = checks.single_in_neighbours(m)
-    assert w.startswith("topology[0] [0, 130) s: robot 4 hears a single in-neighbour (3->4):")
+    assert w.startswith("topology[0] [0, 170) s: robot 4 hears a single in-neighbour (3->4):")
     # Two in-neighbours per robot: nothing by robot; by host, robot 4's two (2, 3) on host b.
     edges[-1:] = [[2, 4], [3, 4]]
     raw["topology"] = [{"at": 0, "edges": edges}]
@@ -255,7 +255,7 @@ def test_check_names_a_robot_whose_only_in_neighbour_is_one_robot_or_one_host(tm
     assert checks.single_in_neighbours(m) == []
     hosts = {0: "a", 1: "c", 2: "b", 3: "b", 4: "c"}
     (w,) = checks.single_in_neighbours(m, hosts)
-    assert w.startswith("topology[0] [0, 130) s: host b runs every in-neighbour of robot 4 (on other hosts)")
+    assert w.startswith("topology[0] [0, 170) s: host b runs every in-neighbour of robot 4 (on other hosts)")
     # In-neighbours on the robot's own host go down with it: not named.
     assert not any("robot 4 " in w for w in checks.single_in_neighbours(m, {**hosts, 4: "b"}))
     raw["topology"] = [{"at": 0, "preset": "complete"}]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import csv
 import json
 from pathlib import Path
@@ -126,13 +128,17 @@ def test_named_links_select_their_loss() -> None:
 def test_a_unicycle_campaign_table_counts_the_contacts(tmp_path: Path) -> None:
     # No metrics: section: the contacts are columns of every unicycle run all the same.
     u = yaml.safe_load((CONFIGS / "experiment1_unicycle.yaml").read_text())
-    wall = [[x + 3.0, y] for x, y in u["centroid"]["path"]["waypoints"]]  # through the x = 4.2 wall, no avoidance
+    wall = copy.deepcopy(u["centroid"]["path"])  # the U moved 3 m east: through the x = 4.2 wall, no avoidance
+    for piece in wall:
+        for key in ("from", "to", "center"):
+            if key in piece:
+                piece[key] = [piece[key][0] + 3.0, piece[key][1]]
     path = tmp_path / "c.yaml"
     path.write_text(yaml.safe_dump({
         "name": "u", "base": str(CONFIGS / "experiment1_unicycle.yaml"), "sweep": "case",
         "set": {"duration": 15, "record.estimates": "none"},
         "cases": [{"label": "clear", "set": {}},
-                  {"label": "wall", "set": {"centroid.path.waypoints": wall, "plant.avoidance": False}}],
+                  {"label": "wall", "set": {"centroid.path": wall, "plant.avoidance": False}}],
     }, sort_keys=False))
     res = campaign.run_campaign(campaign.CampaignConfig(path, out=tmp_path / "out", jobs=2, progress=False))
     assert res.exit_code == 0
