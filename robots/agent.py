@@ -13,7 +13,7 @@ host around it (clock, transport) differs.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -111,7 +111,7 @@ class FormationRobot:
         }
         if self._telemetry:
             # Where the robot really is, where it believes it is, and (now and then) what it sees.
-            record["plant"] = self.plant.telemetry(scan_every=3 if self._k % SCAN_RECORD_TICKS == 0 else 0)
+            record["plant"] = cast(Any, self.plant).telemetry(scan_every=3 if self._k % SCAN_RECORD_TICKS == 0 else 0)
         self._k += 1
         self.plant.apply(self._deviate(applied), m.sample_time)
         self._last_u = u
@@ -148,7 +148,7 @@ class FormationRobot:
             "neighbours": [], "stalled": True,
         }
         if self._telemetry:  # the same fields as a tick's record: the plant keeps moving
-            record["plant"] = self.plant.telemetry()
+            record["plant"] = cast(Any, self.plant).telemetry()
         self._sync_world()
         self.plant.apply(self._last_applied, dt)  # the actuators keep what they last got
         return record

@@ -371,7 +371,7 @@ def _blend_warnings(m: Mission, body: float, need: float, distance: float | None
         w = np.clip(-np.einsum("ijk,ijk->ij", a, b) / np.where(bb > 0, bb, 1.0), 0.0, 1.0)
         d = np.linalg.norm(a + w[..., None] * b, axis=-1)
         d[np.diag_indices(len(p))] = np.inf
-        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        i, j = (int(v) for v in np.unravel_index(int(np.argmin(d)), d.shape))
         if float(d[i, j]) < best[0] - 1e-12:
             tau = 0.5 - np.sin(np.arcsin(1.0 - 2.0 * float(w[i, j])) / 3.0)  # inverse smoothstep
             best = (float(d[i, j]), int(min(i, j)), int(max(i, j)), e.at + float(tau) * e.blend)

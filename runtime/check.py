@@ -14,6 +14,7 @@ relies on to be repeatable).
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -120,12 +121,12 @@ def check_program(make: Callable[[], RobotProgram], mission: MissionLike, robot_
     if SEES_OTHERS in caps:
         for p in (a, b):
             board = TruthBoard(mission.n_robots, dims)
-            _call(problems, f"{where}: attach_truth(board)", lambda p=p, board=board: p.attach_truth(board))
+            _call(problems, f"{where}: attach_truth(board)", functools.partial(p.attach_truth, board))
     last: np.ndarray | None = None
     for k in range(CHECK_TICKS):
         inp = _inputs(mission, robot_id, k, last)
-        out_a = _call(problems, f"{where}: tick(t={inp.t:g})", lambda inp=inp: a.tick(inp))
-        out_b = _call(problems, f"{where}: tick(t={inp.t:g}) of a second program", lambda inp=inp: b.tick(inp))
+        out_a = _call(problems, f"{where}: tick(t={inp.t:g})", functools.partial(a.tick, inp))
+        out_b = _call(problems, f"{where}: tick(t={inp.t:g}) of a second program", functools.partial(b.tick, inp))
         if out_a is None or out_b is None:
             break
         if not isinstance(out_a, TickOutput):
@@ -189,7 +190,7 @@ def check_app(app: App, mission: MissionLike) -> list[str]:
     name = f"app {app.name!r}"
     ids = sorted({0, mission.n_robots - 1})
     for i in ids:
-        problems += [f"{name}: {p}" for p in check_program(lambda i=i: app.robot(mission, i), mission, i)]
+        problems += [f"{name}: {p}" for p in check_program(functools.partial(app.robot, mission, i), mission, i)]
     channels = _call(problems, f"{name}: channels(mission)", lambda: app.channels(mission))
     if not isinstance(channels, dict):
         if channels is not None:
@@ -209,7 +210,7 @@ def check_app(app: App, mission: MissionLike) -> list[str]:
     finally:
         for p in programs.values():
             p.close()
-    resumed = _call(problems, f"{name}: resume(mission, record, 1)", lambda: app.resume(mission, records[0], 1))
+    resumed = _call(problems, f"{name}: resume(mission, record, 1)", lambda: app.resume(mission, records[0] or {}, 1))
     if resumed is not None:
         if not isinstance(resumed, Mapping):
             problems.append(f"{name}: resume() must return a mapping, got {type(resumed).__name__}")
@@ -217,7 +218,7 @@ def check_app(app: App, mission: MissionLike) -> list[str]:
             _call(problems, f"{name}: robot(mission, 0, resume=...)",
                   lambda: app.robot(mission, 0, resume=resumed).close())
     for label, recs in (("every robot ticked", records), ("robot 0 did not tick", [None, *records[1:]])):
-        msgs = _call(problems, f"{name}: observe(t=0, {label})", lambda recs=recs: app.observe(mission, 0.0, recs))
+        msgs = _call(problems, f"{name}: observe(t=0, {label})", functools.partial(app.observe, mission, 0.0, recs))
         if msgs is None:
             continue
         if not isinstance(msgs, dict):
@@ -227,7 +228,7 @@ def check_app(app: App, mission: MissionLike) -> list[str]:
             if not _topic_known(topic, channels):
                 problems.append(f"{name}: observe() wrote {topic!r}, which channels() does not declare")
             _jsonable(problems, f"{name}: observe({label})[{topic!r}]", msg)
-        note = _call(problems, f"{name}: progress(mission, messages)", lambda msgs=msgs: app.progress(mission, msgs))
+        note = _call(problems, f"{name}: progress(mission, messages)", functools.partial(app.progress, mission, msgs))
         if note is not None and not isinstance(note, str):
             problems.append(f"{name}: progress() must return a str, got {type(note).__name__}")
     return problems

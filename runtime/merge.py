@@ -72,7 +72,8 @@ TOPOLOGY_TOPIC = "/fleet/topology"
 
 def topology_message(t: float, links: list[dict[str, Any] | None]) -> dict[str, Any]:
     """The graph in force and the graph actually used at t, from every robot's link record."""
-    edges, used = [], []
+    edges: list[list[int]] = []
+    used: list[list[int]] = []
     for i, rec in enumerate(links):
         if rec is None:
             continue

@@ -673,7 +673,7 @@ def fld(default: Any = PydanticUndefined, doc: str = "", unit: str = "", *, type
     ``type`` overrides the type text the field's check gives; ``shown`` is the default as the
     reference states it when it is computed or a whole section (``Text("`{}`: the defaults below")``).
     """
-    extra = {"unit": unit, "type": type, "shown": shown}
+    extra: Any = {"unit": unit, "type": type, "shown": shown}  # read back by _extra, not JSON
     if factory is not None:
         return pydantic.Field(default_factory=factory, description=doc, alias=alias, json_schema_extra=extra)
     return pydantic.Field(default, description=doc, alias=alias, json_schema_extra=extra)

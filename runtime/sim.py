@@ -9,6 +9,7 @@ repeatable. Writes the run directory of DESIGN.md section 7.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import time
 from collections.abc import Mapping
@@ -132,8 +133,8 @@ class _Fleet:
                                                                                self.n)[i])
                     self._event(k * T, "restart", i, f"robot {i} restarted (incarnation {host.incarnation:x})")
                 k = await host.loop(clock, anchor=-offset, period=T, first=k, end=end,
-                                    on_tick=lambda ev, i=i, host=host: self._ticked(i, host, ev),
-                                    stalled=lambda tau, i=i: faults.stalled(i, tau))
+                                    on_tick=functools.partial(self._ticked, i, host),
+                                    stalled=functools.partial(faults.stalled, i))
             while k < self.n_ticks and faults.down(i, k * T - offset):
                 await clock.sleep_until(k * T - offset)
                 host = self.hosts[i]

@@ -6,7 +6,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -204,7 +204,7 @@ def _pair(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], ref_outcome
 def _app_metrics(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], notes: list[str],
                  echo: TextIO) -> bool:
     """Fill each ok outcome's ``metrics``; return True if one could not be computed."""
-    compute = getattr(_app(camp), "campaign_metrics", lambda _d, _s: {})
+    compute: Callable[..., Any] = getattr(_app(camp), "campaign_metrics", lambda _d, _s: {})
     bad = False
     for o in ordered:
         if not o.ok:
