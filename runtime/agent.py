@@ -42,6 +42,7 @@ from runtime.envelope import Reject
 from runtime.errors import FleetError, TransportError
 from runtime.host import RobotHost, resume_state
 from runtime.recorder import Recorder
+from runtime.transport.base import Closable, Transport
 
 log = logging.getLogger("fleet.agent")
 
@@ -240,6 +241,10 @@ class ParentPipe:
         os.set_blocking(self._fd, False)
         loop.add_reader(self._fd, self._readable)
 
+    def close(self) -> None:
+        """Stop reading (the pipe itself stays: closing it would tell nobody anything)."""
+        self._loop.remove_reader(self._fd)
+
     def _readable(self) -> None:
         import os
 
@@ -282,8 +287,8 @@ class Agent:
         self.ticks_done = 0
         self.missing_total = 0  # in-neighbour estimates due but not fresh, over all ticks
         self._status_every = 1
-        self._transport: Any = None
-        self._token: Any = None
+        self._transport: Any = None  # a Transport once set up
+        self._token: Closable | None = None
         self._recorder: Recorder | None = None
         self.recording_error: str | None = None
         """The first failure to record (the recorder's, or writing robot-<i>.json), or None."""
@@ -292,6 +297,8 @@ class Agent:
         self._launcher_watch: Any = None
         self._launcher_seen: float | None = None  # monotonic time the launcher's token was last seen
         self._pipe: ParentPipe | None = None
+        self._host_stats: Any = dict  # the host's counters for robot-<i>.json, once there is a host
+        self._stack = contextlib.AsyncExitStack()
 
     def _check_id(self) -> None:
         if not 0 <= self.cfg.robot_id < self.mission.n_robots:
@@ -300,11 +307,19 @@ class Agent:
 
     # -- lifecycle ---------------------------------------------------------------------
     async def __aenter__(self) -> Agent:
-        from runtime import zenohcfg
-        from runtime.transport.zenoh import ZenohTransport, open_session
+        """Build in order (pipe, transport, mission, subscriptions, robot, recorder, liveliness);
+        whatever was built is closed in reverse order, by :meth:`__aexit__` or on a failure here."""
+        stack = contextlib.AsyncExitStack()
+        try:
+            await self._setup(stack)
+        except BaseException:
+            await stack.aclose()
+            raise
+        self._stack = stack
+        return self
 
-        if self.cfg.supervised:  # from the start: a launcher that dies during set-up is noticed too
-            self._pipe = ParentPipe(asyncio.get_running_loop(), lambda: self.launcher_gone("its pipe closed"))
+    def _zenoh_config(self) -> Any:
+        from runtime import zenohcfg
 
         if self.cfg.zenoh_config is not None:
             overrides: dict[str, Any] = {"connect/endpoints": list(self.cfg.connect)} if self.cfg.connect else {}
@@ -321,29 +336,34 @@ class Agent:
             from runtime.security import apply_client_security
 
             config = apply_client_security(config, self.cfg.security, where="--tls-*")
-        session = await asyncio.to_thread(open_session, config, timeout=40.0)
-        self._transport = ZenohTransport(session)
-        try:
-            await self._setup(session)
-        except BaseException:
-            await asyncio.to_thread(self._transport.close)
-            self._transport = None
-            raise
-        return self
+        return config
 
-    async def _setup(self, session: Any) -> None:
+    async def _close_transport(self, transport: Transport) -> None:
+        self._transport = None
+        if not await asyncio.to_thread(transport.close):  # its token, watch and subscriptions with it
+            log.warning("robot %d: Zenoh session did not close cleanly in time", self.robot_id)
+
+    async def _setup(self, stack: contextlib.AsyncExitStack) -> None:
         from runtime import deploy
-        from runtime.transport.zenoh import declare_alive
+        from runtime.transport import zenoh as zenoh_transport
 
+        if self.cfg.supervised:  # from the start: a launcher that dies during set-up is noticed too
+            self._pipe = ParentPipe(asyncio.get_running_loop(), lambda: self.launcher_gone("its pipe closed"))
+            stack.callback(self._pipe.close)
+        config = self._zenoh_config()
+        transport: Transport = await asyncio.to_thread(zenoh_transport.connect, config, timeout=40.0)
+        self._transport = transport
+        stack.push_async_callback(self._close_transport, transport)
         if self.cfg.mission is None:
             assert self.cfg.fleet is not None
-            text, digest = await asyncio.to_thread(deploy.fetch_mission, session, self.cfg.fleet,
+            text, digest = await asyncio.to_thread(deploy.fetch_mission, transport, self.cfg.fleet,
                                                    sha256=self.cfg.mission_sha256, key=self.cfg.fleet_key)
             self.app, self.mission = missionfile.load_text(text, f"fleet/{self.cfg.fleet}/ctl/mission")
             self._check_id()
             log.info("robot %d: mission %s fetched from the launcher (sha256 %s)", self.robot_id,
                      self.mission.name, digest[:16])
-        self.clock = await asyncio.to_thread(deploy.measure_clock_offset, session, self.mission.fleet,
+        stack.push_async_callback(self._finish_recording)  # robot-<i>.json as soon as the mission is known
+        self.clock = await asyncio.to_thread(deploy.measure_clock_offset, transport, self.mission.fleet,
                                              key=self.cfg.fleet_key, timeout=1.0)
         if self.clock is not None and self.clock.run is not None:
             self.run_id = self.clock.run  # only this run's start and stop are accepted
@@ -352,13 +372,15 @@ class Agent:
                      self.robot_id, 1e3 * self.clock.offset_s, 1e3 * self.clock.rtt_s, self.clock.rounds)
         fleet = self.mission.fleet
         # Subscribed before the standby wait: the start repeated meanwhile is there at once.
-        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"))
-        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"))
+        self._start_sub = transport.subscribe(keys.ctl_key(fleet, "start"))
+        self._stop_sub = transport.subscribe(keys.ctl_key(fleet, "stop"))
         if self.cfg.standby:
             await self._await_go()
         resume = self._resume_state() if self.cfg.restart else None
         program = self.app.robot(self.mission, self.robot_id, resume=resume)
-        self.host = RobotHost(self.mission, program, self._transport, self.incarnation, key=self.cfg.fleet_key)
+        self.host = RobotHost(self.mission, program, transport, self.incarnation, key=self.cfg.fleet_key)
+        stack.callback(self.host.close)  # its subscriptions and the robot's program
+        self._host_stats = self.host.stats
         if self.cfg.out_dir is not None:
             rec_dir = self.cfg.out_dir / "robots"
             rec_dir.mkdir(parents=True, exist_ok=True)
@@ -367,11 +389,9 @@ class Agent:
             self._recorder.add_metadata("agent", {"robot": str(self.robot_id), "incarnation": str(self.incarnation),
                                                   "mission": self.mission.name, "fleet": fleet})
         if not self.cfg.supervised:  # followed for --launcher-timeout, and while serving the recording
-            from runtime.transport.zenoh import AliveWatcher
-
-            self._launcher_watch = AliveWatcher(session, keys.launcher_key(fleet).rsplit("/", 1)[0])
+            self._launcher_watch = transport.watch_alive(keys.launcher_key(fleet).rsplit("/", 1)[0], str)
         # Liveliness last: once the launcher sees us, every subscription is in place.
-        self._token = declare_alive(session, keys.alive_key(fleet, self.robot_id))
+        self._token = transport.declare_alive(keys.alive_key(fleet, self.robot_id))
         log.info("robot %d alive (incarnation %x)", self.robot_id, self.incarnation)
 
     async def _await_go(self) -> None:
@@ -389,27 +409,15 @@ class Agent:
         log.info("robot %d: taking over (restart %d)", self.robot_id, self.cfg.restart)
 
     async def __aexit__(self, *exc: object) -> None:
-        if hasattr(self, "mission"):
-            self._write_stats()
+        await self._stack.aclose()
+
+    async def _finish_recording(self) -> None:
+        """robot-<i>.json, the recording closed, and (not supervised) served to the launcher."""
+        self._write_stats()
         if self._recorder is not None:
             self._recorder.close()
         if self._should_serve():
             await self._serve_recordings()
-        transport, self._transport = self._transport, None
-        if transport is not None:
-            token = self._token
-
-            def undeclare_and_close() -> bool:
-                with contextlib.suppress(Exception):
-                    if token is not None:
-                        token.undeclare()
-                return transport.close()
-
-            ok = await asyncio.to_thread(undeclare_and_close)
-            if not ok:
-                log.warning("robot %d: Zenoh session did not close cleanly in time", self.robot_id)
-        if hasattr(self, "host"):
-            self.host.program.close()
 
     def _should_serve(self) -> bool:
         """A robot that is not the launcher's child ran, recorded, and its launcher is still there."""
@@ -422,7 +430,7 @@ class Agent:
 
         assert self.cfg.out_dir is not None
         try:
-            server = RecordingServer(self._transport.session, self.mission.fleet, self.robot_id, self.cfg.out_dir,
+            server = RecordingServer(self._transport, self.mission.fleet, self.robot_id, self.cfg.out_dir,
                                      key=self.cfg.fleet_key, run=self.run_id or 0)
         except Exception as exc:  # unreadable files or a closed session: the copy by hand remains
             log.warning("robot %d: cannot serve the recording to the launcher: %s", self.robot_id, exc)
@@ -648,7 +656,7 @@ class Agent:
     def _note_hub(self, t: float) -> None:
         """Say in the log when this robot loses its router and when it has it again."""
         try:
-            connected = bool(self._transport.session.info.routers_zid())
+            connected = self._transport.connected()
         except Exception:
             return
         was = getattr(self, "_hub_connected", True)
@@ -678,7 +686,7 @@ class Agent:
                               "rounds": self.clock.rounds, "applied": self.cfg.sync_clock}),
             "lateness_s": ({"p50": lat.percentile(50), "p99": lat.percentile(99), "max": lat.max}
                            if lat.n else None),
-            **(self.host.stats() if hasattr(self, "host") else {}),
+            **self._host_stats(),
         }
         rec = self._recorder
         if rec is not None:

@@ -14,7 +14,7 @@ Every query carries a fresh random nonce (``{v, nonce}`` in msgpack as its paylo
 the reply is a control message (runtime/envelope.py) of kind ``mission`` or ``clock``
 that echoes the nonce and names the run, signed with the fleet key when there is one,
 so a recorded reply cannot answer a later query (docs/protocol.md, section 6). The
-queryables answer on Zenoh's thread with no blocking work.
+servers answer on the transport's thread with no blocking work.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import msgpack
 from runtime import auth, envelope, keys
 from runtime.envelope import Reject
 from runtime.errors import FleetError
+from runtime.transport.base import Transport
 
 NONCE_MIN, NONCE_MAX = 16, 64  # bytes a query's nonce may have
 
@@ -69,18 +70,11 @@ def check_reply(payload: bytes, kind: str, fleet: str, nonce: bytes, key: bytes 
     return m
 
 
-def _payload_bytes(query: Any) -> bytes | None:
-    p = getattr(query, "payload", None)
-    return None if p is None else (p if isinstance(p, bytes) else p.to_bytes())
-
-
 class MissionServer:
-    """The launcher's queryables: the mission text and its clock (keep a reference while serving)."""
+    """The launcher's query servers: the mission text and its clock (closed with :meth:`close`)."""
 
-    def __init__(self, session: Any, fleet: str, mission_yaml: str, key: bytes | None = None,
+    def __init__(self, transport: Transport, fleet: str, mission_yaml: str, key: bytes | None = None,
                  run: int = 0) -> None:
-        from runtime.transport.zenoh import _direct
-
         self.sha256 = hashlib.sha256(mission_yaml.encode()).hexdigest()
         self._yaml = mission_yaml
         self._key = key
@@ -88,10 +82,12 @@ class MissionServer:
         self.served = 0
         self.refused = 0  # queries without a valid nonce: not answered
         self._fleet = fleet
-        self._queryables = [
-            session.declare_queryable(mission_key(fleet), _direct(self._on_mission)),
-            session.declare_queryable(clock_key(fleet), _direct(self._on_clock)),
-        ]
+        self._servers = [transport.serve(mission_key(fleet), self._on_mission)]
+        try:
+            self._servers.append(transport.serve(clock_key(fleet), self._on_clock))
+        except BaseException:
+            self.close()
+            raise
 
     def mission_reply(self, nonce: bytes) -> bytes:
         return envelope.encode_control("mission", self._fleet, self.run,
@@ -101,50 +97,39 @@ class MissionServer:
         return envelope.encode_control("clock", self._fleet, self.run, {"nonce": nonce, "t_ns": time.time_ns()},
                                        self._key)
 
-    def _answer(self, query: Any, key_expr: str, make: Any) -> bool:
-        try:
-            with query:
-                nonce = query_nonce(_payload_bytes(query))
-                if nonce is None:
-                    self.refused += 1
-                    return False
-                query.reply(key_expr, make(nonce))
-            return True
-        except Exception:  # the querier went away
-            return False
+    def _on_mission(self, payload: bytes | None) -> bytes | None:
+        nonce = query_nonce(payload)
+        if nonce is None:
+            self.refused += 1
+            return None
+        self.served += 1
+        return self.mission_reply(nonce)
 
-    def _on_mission(self, query: Any) -> None:
-        if self._answer(query, mission_key(self._fleet), self.mission_reply):
-            self.served += 1
-
-    def _on_clock(self, query: Any) -> None:
-        self._answer(query, clock_key(self._fleet), self.clock_reply)
+    def _on_clock(self, payload: bytes | None) -> bytes | None:
+        nonce = query_nonce(payload)
+        if nonce is None:
+            self.refused += 1
+            return None
+        return self.clock_reply(nonce)
 
     def close(self) -> None:
-        for q in self._queryables:
-            try:
-                q.undeclare()
-            except Exception:
-                pass
-        self._queryables = []
+        servers, self._servers = self._servers, []
+        for s in reversed(servers):
+            s.close()
 
 
-def _get(session: Any, key: str, timeout: float, nonce: bytes) -> list[bytes]:
-    out = []
-    for reply in session.get(key, payload=query_payload(nonce), timeout=timeout):
-        if reply.ok is not None:
-            out.append(reply.ok.payload.to_bytes())
-    return out
+def _get(transport: Transport, key: str, timeout: float, nonce: bytes) -> list[bytes]:
+    return transport.query(key, query_payload(nonce), timeout)
 
 
-def fetch_mission(session: Any, fleet: str, *, sha256: str | None = None, key: bytes | None = None,
+def fetch_mission(transport: Transport, fleet: str, *, sha256: str | None = None, key: bytes | None = None,
                   timeout: float = 30.0) -> tuple[str, str]:
     """(YAML text, its SHA-256) of fleet ``fleet``'s mission, retried until ``timeout`` [s]."""
     deadline = time.monotonic() + timeout
     problem = "no launcher answered"
     while time.monotonic() < deadline:
         nonce = auth.new_nonce()
-        for payload in _get(session, mission_key(fleet), min(2.0, max(0.1, deadline - time.monotonic())), nonce):
+        for payload in _get(transport, mission_key(fleet), min(2.0, max(0.1, deadline - time.monotonic())), nonce):
             try:
                 m = check_reply(payload, "mission", fleet, nonce, key)
             except Reject as rej:
@@ -179,7 +164,7 @@ class ClockOffset:
     """Replies that did not verify, were not for us, or did not echo the round's nonce."""
 
 
-def measure_clock_offset(session: Any, fleet: str, *, rounds: int = 8, key: bytes | None = None,
+def measure_clock_offset(transport: Transport, fleet: str, *, rounds: int = 8, key: bytes | None = None,
                          timeout: float = 2.0) -> ClockOffset | None:
     """NTP-style estimate over ``rounds`` request-reply exchanges; None if no valid reply came."""
     best: tuple[float, float, int] | None = None
@@ -187,7 +172,7 @@ def measure_clock_offset(session: Any, fleet: str, *, rounds: int = 8, key: byte
     for _ in range(rounds):
         nonce = auth.new_nonce()
         t1 = time.time_ns()
-        replies = _get(session, clock_key(fleet), timeout, nonce)
+        replies = _get(transport, clock_key(fleet), timeout, nonce)
         t2 = time.time_ns()
         for payload in replies:
             try:

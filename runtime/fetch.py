@@ -14,7 +14,7 @@ at most :data:`CHUNK` bytes from ``offset``) and ``done`` (the launcher has ever
 the agent stops serving). Replies are control messages of kind ``recording`` (runtime/
 envelope.py) that echo the nonce and name the run, signed with the fleet key when there is
 one. The files are read into memory before serving starts, so the queryable only slices
-bytes on Zenoh's thread.
+bytes on the transport's thread.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import msgpack
 
 from runtime import envelope, keys
 from runtime.envelope import Reject
+from runtime.transport.base import Transport
 
 CHUNK = 256 * 1024
 """Bytes per reply: well under Zenoh's default batch size limits once fragmented."""
@@ -53,61 +54,52 @@ def _files(out_dir: Path, robot: int) -> list[Path]:
 class RecordingServer:
     """Serve one robot's recording files until the launcher says ``done`` (or a timeout)."""
 
-    def __init__(self, session: Any, fleet: str, robot: int, out_dir: Path, *, key: bytes | None = None,
+    def __init__(self, transport: Transport, fleet: str, robot: int, out_dir: Path, *, key: bytes | None = None,
                  run: int = 0) -> None:
-        from runtime.transport.zenoh import _direct
-
         self.fleet, self.robot, self.key, self.run = fleet, robot, key, run
         self.data = {p.name: p.read_bytes() for p in _files(out_dir, robot)}
         self.digest = {name: hashlib.sha256(b).hexdigest() for name, b in self.data.items()}
         self.done = threading.Event()
         self.served = 0
-        self._q = session.declare_queryable(recording_key(fleet, robot), _direct(self._on_query))
+        self._server = transport.serve(recording_key(fleet, robot), self._on_query)
 
     def _reply(self, nonce: bytes, fields: dict[str, Any]) -> bytes:
         return envelope.encode_control("recording", self.fleet, self.run, {"nonce": nonce, **fields}, self.key)
 
-    def _on_query(self, query: Any) -> None:
+    def _on_query(self, payload: bytes | None) -> bytes | None:
         try:
-            with query:
-                p = getattr(query, "payload", None)
-                m = msgpack.unpackb(p.to_bytes(), raw=False) if p is not None else None
-                if not isinstance(m, dict) or not isinstance(m.get("nonce"), bytes) or len(m["nonce"]) < 16:
-                    return
-                nonce, op = m["nonce"], m.get("op")
-                if op == "list":
-                    files = [{"name": n, "size": len(b), "sha256": self.digest[n]} for n, b in self.data.items()]
-                    query.reply(recording_key(self.fleet, self.robot), self._reply(nonce, {"files": files}))
-                elif op == "chunk" and m.get("name") in self.data and isinstance(m.get("offset"), int):
-                    b = self.data[m["name"]]
-                    off = max(0, m["offset"])
-                    query.reply(recording_key(self.fleet, self.robot),
-                                self._reply(nonce, {"name": m["name"], "offset": off, "size": len(b),
-                                                    "data": b[off:off + CHUNK]}))
-                    self.served += 1
-                elif op == "done":
-                    query.reply(recording_key(self.fleet, self.robot), self._reply(nonce, {"ok": True}))
-                    self.done.set()
-        except Exception:  # a malformed query or a querier that went away: nothing to answer
-            pass
+            m = msgpack.unpackb(payload, raw=False) if payload is not None else None
+        except Exception:  # a malformed query: nothing to answer
+            return None
+        if not isinstance(m, dict) or not isinstance(m.get("nonce"), bytes) or len(m["nonce"]) < 16:
+            return None
+        nonce, op = m["nonce"], m.get("op")
+        if op == "list":
+            files = [{"name": n, "size": len(b), "sha256": self.digest[n]} for n, b in self.data.items()]
+            return self._reply(nonce, {"files": files})
+        if op == "chunk" and m.get("name") in self.data and isinstance(m.get("offset"), int):
+            b = self.data[m["name"]]
+            off = max(0, m["offset"])
+            self.served += 1
+            return self._reply(nonce, {"name": m["name"], "offset": off, "size": len(b),
+                                       "data": b[off:off + CHUNK]})
+        if op == "done":
+            self.done.set()
+            return self._reply(nonce, {"ok": True})
+        return None
 
     def close(self) -> None:
-        try:
-            self._q.undeclare()
-        except Exception:
-            pass
+        self._server.close()
 
 
-def _ask(session: Any, fleet: str, robot: int, fields: dict[str, Any], key: bytes | None, run: int,
+def _ask(transport: Transport, fleet: str, robot: int, fields: dict[str, Any], key: bytes | None, run: int,
          timeout: float) -> dict[str, Any] | None:
     nonce = secrets.token_bytes(16)
     payload = msgpack.packb({"v": envelope.PROTOCOL_VERSION, "nonce": nonce, **fields}, use_bin_type=True)
     try:
-        for reply in session.get(recording_key(fleet, robot), payload=payload, timeout=timeout):
-            if reply.ok is None:
-                continue
+        for reply in transport.query(recording_key(fleet, robot), payload, timeout):
             try:
-                m = envelope.decode_control(reply.ok.payload.to_bytes(), "recording", fleet, key, run=run)
+                m = envelope.decode_control(reply, "recording", fleet, key, run=run)
             except Reject:
                 continue
             if m.get("nonce") == nonce:
@@ -117,7 +109,7 @@ def _ask(session: Any, fleet: str, robot: int, fields: dict[str, Any], key: byte
     return None
 
 
-def fetch_recordings(session: Any, fleet: str, robot: int, run_dir: Path, *, key: bytes | None = None,
+def fetch_recordings(transport: Transport, fleet: str, robot: int, run_dir: Path, *, key: bytes | None = None,
                      run: int = 0, timeout: float = 30.0) -> list[str]:
     """Fetch robot ``robot``'s files into ``run_dir/robots``; returns their names ([] if it never
     answered within ``timeout``). Each file is checked against its SHA-256 and renamed into place
@@ -125,7 +117,7 @@ def fetch_recordings(session: Any, fleet: str, robot: int, run_dir: Path, *, key
     deadline = time.monotonic() + timeout
     listing = None
     while listing is None and time.monotonic() < deadline:
-        listing = _ask(session, fleet, robot, {"op": "list"}, key, run, timeout=min(2.0, deadline - time.monotonic()))
+        listing = _ask(transport, fleet, robot, {"op": "list"}, key, run, timeout=min(2.0, deadline - time.monotonic()))
         if listing is None:
             time.sleep(0.2)
     if listing is None:
@@ -139,7 +131,7 @@ def fetch_recordings(session: Any, fleet: str, robot: int, run_dir: Path, *, key
             continue
         buf = bytearray()
         while len(buf) < size and time.monotonic() < deadline:
-            m = _ask(session, fleet, robot, {"op": "chunk", "name": name, "offset": len(buf)}, key, run,
+            m = _ask(transport, fleet, robot, {"op": "chunk", "name": name, "offset": len(buf)}, key, run,
                      timeout=min(5.0, max(0.1, deadline - time.monotonic())))
             if m is None or m.get("offset") != len(buf) or not isinstance(m.get("data"), bytes) or not m["data"]:
                 continue
@@ -150,5 +142,5 @@ def fetch_recordings(session: Any, fleet: str, robot: int, run_dir: Path, *, key
         tmp.write_bytes(bytes(buf))
         os.replace(tmp, out / name)
         got.append(name)
-    _ask(session, fleet, robot, {"op": "done"}, key, run, timeout=2.0)
+    _ask(transport, fleet, robot, {"op": "done"}, key, run, timeout=2.0)
     return got

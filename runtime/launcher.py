@@ -13,6 +13,7 @@ and the run carries on without it.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -36,6 +37,7 @@ from runtime.app import App, MissionLike
 from runtime.deploy import MissionServer
 from runtime.errors import FleetError
 from runtime.progress import LazyProgress
+from runtime.transport.base import Transport
 
 STOP_GRACE_S = 1.5  # SIGTERM, then SIGKILL after this: every child is gone within 2 s
 
@@ -94,39 +96,21 @@ class RunResult:
     events: list[str] = field(default_factory=list)
 
 
-class RouterClient:
-    """The launcher as a client of an existing router (``fleet run --router``), shaped like a Hub."""
+def connect_launcher(endpoint: str, security: Any = None, config_file: Path | None = None,
+                     lease_ms: int | None = None) -> tuple[Transport, str]:
+    """The launcher's own transport: a client of the hub (or of ``--router``), and the endpoint the
+    robots are given."""
+    from runtime import zenohcfg
+    from runtime.transport import zenoh as zenoh_transport
 
-    def __init__(self, endpoint: str, security: Any = None, config_file: Path | None = None,
-                 lease_ms: int | None = None) -> None:
-        from runtime import zenohcfg
-        from runtime.transport.zenoh import open_session
+    config = zenohcfg.config_from_file(config_file, field="--zenoh-config") if config_file is not None \
+        else zenohcfg.client_config([endpoint], lease_ms=lease_ms)
+    if security is not None:
+        from runtime.security import apply_client_security, secure_endpoint
 
-        config = zenohcfg.config_from_file(config_file, field="--zenoh-config") if config_file is not None \
-            else zenohcfg.client_config([endpoint], lease_ms=lease_ms)
-        if security is not None:
-            from runtime.security import apply_client_security, secure_endpoint
-
-            config = apply_client_security(config, security)
-            endpoint = secure_endpoint(endpoint)
-        self.endpoint = endpoint
-        self.endpoints = [endpoint]
-        self.session = open_session(config, timeout=15.0)
-
-    def wait_ready(self, timeout: float = 10.0) -> float:
-        return 0.0
-
-    def connected(self) -> bool:
-        """Does this session reach a router right now?"""
-        try:
-            return bool(self.session.info.routers_zid())
-        except Exception:
-            return False
-
-    def close(self) -> bool:
-        from runtime.transport.zenoh import close_session
-
-        return close_session(self.session)
+        config = apply_client_security(config, security)
+        endpoint = secure_endpoint(endpoint)
+    return zenoh_transport.connect(config, timeout=15.0), endpoint
 
 
 def agent_command(mission_file: Path, robot: int, endpoint: str, out: Path, lease_ms: int,
@@ -214,7 +198,6 @@ class Launcher:
 
     def _run(self) -> RunResult:
         from runtime.hubproc import HUB_LEASE_MS, HubProcess
-        from runtime.transport.zenoh import AliveWatcher, ZenohTransport, declare_alive
 
         m = self.mission
         run_dir = rundir.new_run_dir(m.name, self.cfg.out)  # locked for this process (one run per --out)
@@ -225,53 +208,51 @@ class Launcher:
         (run_dir / "robots").mkdir(exist_ok=True)  # the recordings, local or fetched (or copied) from other hosts
         t_launch = time.monotonic()
         self.run_id = auth.new_run_id()  # binds every start, stop and reply to this run
-        hub = None
         code = 0
         started = False
-        try:
+        # Built in order, closed in reverse: hub process, transport, servers, token, watch, subscriptions.
+        with contextlib.ExitStack() as stack:
             if self.cfg.router:
-                hub = RouterClient(self.cfg.router, self._security("launcher"), self.cfg.zenoh_config)
+                hub, endpoint = connect_launcher(self.cfg.router, self._security("launcher"), self.cfg.zenoh_config)
             else:
                 # The hub runs in a process of its own: a launcher that is stopped or busy does not
                 # stop the fleet's traffic, and a hub that stops answering can be replaced.
                 self.hubproc = HubProcess(self._hub_spec(HUB_LEASE_MS), run_dir / "logs" / "hub.log")
+                stack.callback(self.hubproc.close)
                 self.hubproc.start()
-                hub = RouterClient(self.hubproc.endpoint, self._security("launcher"), lease_ms=HUB_LEASE_MS)
+                hub, endpoint = connect_launcher(self.hubproc.endpoint, self._security("launcher"),
+                                                 lease_ms=HUB_LEASE_MS)
+            stack.callback(hub.close)
             self.timing["hub_ready_s"] = time.monotonic() - t_launch
-            session = hub.session
-            server = MissionServer(session, m.fleet, mission_file.read_text(), self.cfg.fleet_key,  # noqa: F841
-                                   run=self.run_id)
-            token = declare_alive(session, keys.launcher_key(m.fleet))  # noqa: F841  robots follow it
-            watcher: AliveWatcher[int] = AliveWatcher(session, f"fleet/{m.fleet}/alive", parse=int)
-            status_rx = ZenohTransport(session, own_session=False, depth=4)
-            status = {i: status_rx.subscribe(keys.status_key(m.fleet, i)) for i in range(m.n_robots)}
-            self.run_dir, self.hub_endpoint, self.mission_file = run_dir, hub.endpoint, mission_file
-            self._write_pids()
-            self._spawn_in_waves(mission_file, hub.endpoint, run_dir, watcher)
-            expected = set(range(m.n_robots))
-            timeout = self._alive_timeout()
-            if not self._wait_alive(watcher, expected, timeout, hub.endpoint):
-                code = EXIT_FAILED if not self.interrupted else EXIT_INTERRUPTED
-                return self._finish(run_dir, code, started=False)
-            self.timing["all_alive_s"] = time.monotonic() - t_launch
-            self._spawn_standbys(mission_file, hub.endpoint, run_dir)
-            t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
-            start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger, run=self.run_id)
-            self.timing["launch_to_start_s"] = self.timing["all_alive_s"] + self.cfg.start_lead
-            self.say(f"fleet run {m.name}: {m.n_robots} robots alive "
-                     f"({len(self.local)} local) in {self.timing['all_alive_s']:.2f} s; "
-                     f"hub {hub.endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
-            started = True
-            self.timing["start_unix_ns"] = start.t0_unix_ns
-            code = self._supervise(hub, start, watcher, status)
-        finally:
-            self._stop_children(hub)
-            if hub is not None and started:
-                self._fetch_remote(hub)
-            if hub is not None:
-                hub.close()
-            if self.hubproc is not None:
-                self.hubproc.close()
+            server = MissionServer(hub, m.fleet, mission_file.read_text(), self.cfg.fleet_key, run=self.run_id)
+            stack.callback(server.close)
+            hub.declare_alive(keys.launcher_key(m.fleet))  # robots follow it; closed with the transport
+            watcher = hub.watch_alive(f"fleet/{m.fleet}/alive", int)
+            status = {i: hub.subscribe(keys.status_key(m.fleet, i)) for i in range(m.n_robots)}
+            self.run_dir, self.hub_endpoint, self.mission_file = run_dir, endpoint, mission_file
+            try:
+                self._write_pids()
+                self._spawn_in_waves(mission_file, endpoint, run_dir, watcher)
+                expected = set(range(m.n_robots))
+                timeout = self._alive_timeout()
+                if not self._wait_alive(watcher, expected, timeout, endpoint):
+                    code = EXIT_FAILED if not self.interrupted else EXIT_INTERRUPTED
+                    return self._finish(run_dir, code, started=False)
+                self.timing["all_alive_s"] = time.monotonic() - t_launch
+                self._spawn_standbys(mission_file, endpoint, run_dir)
+                t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
+                start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger, run=self.run_id)
+                self.timing["launch_to_start_s"] = self.timing["all_alive_s"] + self.cfg.start_lead
+                self.say(f"fleet run {m.name}: {m.n_robots} robots alive "
+                         f"({len(self.local)} local) in {self.timing['all_alive_s']:.2f} s; "
+                         f"hub {endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
+                started = True
+                self.timing["start_unix_ns"] = start.t0_unix_ns
+                code = self._supervise(hub, start, watcher, status)
+            finally:
+                self._stop_children(hub)
+                if started:
+                    self._fetch_remote(hub)
         return self._finish(run_dir, code, started=started)
 
     def _spawn(self, i: int, mission_file: Path, endpoint: str, run_dir: Path, restart: int = 0,
@@ -349,7 +330,7 @@ class Launcher:
         got = {}
         for i in remote:
             left = max(1.0, deadline - time.monotonic())
-            got[i] = fetch_recordings(hub.session, self.mission.fleet, i, self.run_dir, key=self.cfg.fleet_key,
+            got[i] = fetch_recordings(hub, self.mission.fleet, i, self.run_dir, key=self.cfg.fleet_key,
                                       run=self.run_id, timeout=left)
         fetched = [i for i in remote if got[i]]
         missing = [i for i in remote if not got[i]]
@@ -445,7 +426,6 @@ class Launcher:
 
     def _supervise(self, hub: Any, start: StartMessage, watcher: Any, status: dict[int, Any]) -> int:
         m = self.mission
-        session = hub.session
         period = m.sample_time / start.speed
         n_ticks = int(math.floor(m.duration / m.sample_time + 1e-9)) + 1
         t0 = start.t0_unix_ns * 1e-9
@@ -487,7 +467,7 @@ class Launcher:
                     settle_until = mono + 1.0  # liveliness tokens come back a moment after the session
                 if connected and now - last_start >= START_REPEAT_S:
                     try:
-                        session.put(start_key, start.encode(m.fleet, self.cfg.fleet_key))  # stamped now
+                        hub.publish(start_key, start.encode(m.fleet, self.cfg.fleet_key))  # stamped now
                     except Exception:  # a session in the middle of reconnecting
                         pass
                     last_start = now
@@ -626,13 +606,12 @@ class Launcher:
                          f"the others go on. Last log lines:\n{lines}")
         return failed
 
-    def _stop_children(self, hub: Any) -> None:
-        if hub is not None:
-            try:
-                hub.session.put(keys.ctl_key(self.mission.fleet, "stop"),
-                                stop_payload(self.cfg.fleet_key, self.mission.fleet, self.run_id))
-            except Exception:  # the hub may already be unusable; signals follow anyway
-                pass
+    def _stop_children(self, hub: Transport) -> None:
+        try:
+            hub.publish(keys.ctl_key(self.mission.fleet, "stop"),
+                        stop_payload(self.cfg.fleet_key, self.mission.fleet, self.run_id))
+        except Exception:  # the hub may already be unusable; signals follow anyway
+            pass
         for c in self.standby.values():  # never needed (the run ended first): they go quietly
             c.killed_on_purpose = True
             _close_pipe(c.proc)

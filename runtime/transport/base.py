@@ -1,14 +1,35 @@
-"""The transport seam.
+"""The transport seam: everything the runtime asks of a network (docs/transports.md).
 
-A transport moves opaque byte payloads on string keys. Receiving is by polling:
-a subscription buffers what arrives and :meth:`Subscription.drain` hands it over
-once per tick, so a sampled-data loop never blocks and never runs user code on a
-network thread. Faults are a wrapper around any transport (``runtime.faults``).
+A transport moves opaque byte payloads on exact string keys and offers four services:
+
+- **publish / subscribe**: best effort. Receiving is by polling: a subscription buffers
+  what arrives and :meth:`Subscription.drain` hands it over once per tick, so a
+  sampled-data loop never blocks and never runs user code on a network thread.
+  Payloads of one sender on one key arrive in the order they were sent (or not at all).
+- **liveliness**: :meth:`Transport.declare_alive` holds a token under a key while the
+  process lives; :meth:`Transport.watch_alive` follows the set of tokens under a prefix
+  (it also sees its own process's tokens). A token vanishes when closed, when its
+  transport closes, or when the process is gone (within the transport's lease).
+- **queries**: :meth:`Transport.serve` answers queries on a key with a :data:`Handler`;
+  :meth:`Transport.query` asks every server of a key and returns their replies.
+- **closing**: :meth:`Transport.close` releases everything it made (subscriptions,
+  tokens, servers, sessions), is idempotent, never raises and never blocks for long.
+
+Callbacks (a :data:`Handler`, an :meth:`AliveSet.on_change` callback) may run on the
+transport's own thread: they must return at once and never block. Faults are a wrapper
+around any transport (``runtime.faults``).
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from collections.abc import Callable, Hashable
+from typing import Protocol, TypeVar
+
+T = TypeVar("T", bound=Hashable)
+
+Handler = Callable[[bytes | None], bytes | None]
+"""A query server: the query's payload (None if it carried none) -> the reply's payload, or None
+to leave the query unanswered. Runs on the transport's thread: it must not block."""
 
 
 class Subscription(Protocol):
@@ -16,6 +37,35 @@ class Subscription(Protocol):
 
     def drain(self) -> list[bytes]:
         """Return every payload received since the last call, oldest first. Never blocks."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class Closable(Protocol):
+    """A liveliness token or a query server: it lasts until closed (or its transport closes)."""
+
+    def close(self) -> None: ...
+
+
+class AliveSet(Protocol[T]):
+    """The ids whose liveliness token ``<key_prefix>/<id>`` is alive, kept up to date by the transport."""
+
+    key_prefix: str
+    changes: int
+    """How many times the set changed (a token appeared or vanished)."""
+
+    def alive(self) -> frozenset[T]:
+        """The ids alive right now. Never blocks."""
+        ...
+
+    def wait_for(self, predicate: Callable[[frozenset[T]], bool], timeout: float) -> bool:
+        """Block (a thread, not the event loop) until ``predicate(alive set)`` holds; False after ``timeout`` [s]."""
+        ...
+
+    def on_change(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` after every change (on the transport's thread: it must not block;
+        ``loop.call_soon_threadsafe(event.set)`` is the usual one)."""
         ...
 
     def close(self) -> None: ...
@@ -34,4 +84,27 @@ class Transport(Protocol):
         """Start buffering payloads published on ``key`` (an exact key, no wildcards)."""
         ...
 
-    def close(self) -> None: ...
+    def declare_alive(self, key: str) -> Closable:
+        """Hold the liveliness token ``key`` until it is closed."""
+        ...
+
+    def watch_alive(self, key_prefix: str, parse: Callable[[str], T]) -> AliveSet[T]:
+        """Follow the tokens ``<key_prefix>/<id>``; ``parse`` turns ``<id>`` into an id (ValueError: ignored)."""
+        ...
+
+    def serve(self, key: str, handler: Handler) -> Closable:
+        """Answer queries on ``key`` with ``handler`` until closed."""
+        ...
+
+    def query(self, key: str, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
+        """Ask every server of ``key``; their replies within ``timeout`` [s]. Blocks the calling thread
+        (from asyncio, run it with ``asyncio.to_thread``); never raises for want of an answer."""
+        ...
+
+    def connected(self) -> bool:
+        """Does this transport reach its network right now (for a client: its router)?"""
+        ...
+
+    def close(self) -> bool:
+        """Release everything; True if it all closed cleanly in time. Idempotent, never raises."""
+        ...

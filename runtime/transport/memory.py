@@ -2,12 +2,39 @@
 
 Delivery is immediate and lossless: a payload published on a key is appended to
 every open subscription of that key. Each subscription keeps at most ``depth``
-payloads (oldest dropped first), like a bounded network buffer.
+payloads (oldest dropped first), like a bounded network buffer. Liveliness and
+queries are immediate too: a query calls the servers' handlers in the caller's thread.
+
+One :class:`MemoryBus` is a network and a transport on it; :meth:`MemoryBus.peer` gives
+another transport on the same network (another process, as it were), whose
+:meth:`~MemoryBus.close` releases only what that one made.
 """
 
 from __future__ import annotations
 
-from collections import defaultdict, deque
+import threading
+from collections import Counter, defaultdict, deque
+from collections.abc import Callable, Hashable
+from typing import Generic, TypeVar
+
+from runtime.transport.base import Handler
+
+T = TypeVar("T", bound=Hashable)
+
+
+class _Network:
+    def __init__(self) -> None:
+        self.lock = threading.RLock()
+        self.subs: dict[str, list[MemorySubscription]] = defaultdict(list)
+        self.tokens: Counter[str] = Counter()
+        self.watchers: list[MemoryAliveSet] = []  # type: ignore[type-arg]
+        self.servers: dict[str, list[_Server]] = defaultdict(list)
+
+    def token_changed(self, key: str) -> None:
+        with self.lock:
+            watchers = list(self.watchers)
+        for w in watchers:
+            w._update(key, self.tokens[key] > 0)
 
 
 class MemorySubscription:
@@ -25,22 +52,114 @@ class MemorySubscription:
         return items
 
     def close(self) -> None:
-        subs = self._bus._subs.get(self.key)
+        subs = self._bus._net.subs.get(self.key)
         if subs and self in subs:
             subs.remove(self)
 
 
-class MemoryBus:
-    """A shared in-memory bus; every robot of a simulation holds the same instance."""
+class _Token:
+    def __init__(self, net: _Network, key: str) -> None:
+        self._net, self.key, self._open = net, key, True
+        with net.lock:
+            net.tokens[key] += 1
+        net.token_changed(key)
 
-    def __init__(self, depth: int = 64) -> None:
+    def close(self) -> None:
+        if not self._open:
+            return
+        self._open = False
+        with self._net.lock:
+            self._net.tokens[self.key] -= 1
+            if self._net.tokens[self.key] <= 0:
+                del self._net.tokens[self.key]
+        self._net.token_changed(self.key)
+
+
+class _Server:
+    def __init__(self, net: _Network, key: str, handler: Handler) -> None:
+        self._net, self.key, self.handler = net, key, handler
+        with net.lock:
+            net.servers[key].append(self)
+
+    def close(self) -> None:
+        with self._net.lock:
+            servers = self._net.servers.get(self.key, [])
+            if self in servers:
+                servers.remove(self)
+
+
+class MemoryAliveSet(Generic[T]):
+    def __init__(self, net: _Network, key_prefix: str, parse: Callable[[str], T]) -> None:
+        self._net = net
+        self.key_prefix = key_prefix.rstrip("/")
+        self._parse = parse
+        self._cond = threading.Condition()
+        self._alive: set[T] = set()
+        self._callbacks: list[Callable[[], None]] = []
+        self.changes = 0
+        with net.lock:
+            net.watchers.append(self)
+            keys = list(net.tokens)
+        for key in keys:  # like Zenoh's history: the tokens already there
+            self._update(key, True)
+
+    def _update(self, key: str, present: bool) -> None:
+        head, _, rest = key.rpartition("/")
+        if head != self.key_prefix:
+            return
+        try:
+            ident = self._parse(rest)
+        except ValueError:
+            return
+        with self._cond:
+            if present == (ident in self._alive):
+                return
+            (self._alive.add if present else self._alive.discard)(ident)
+            self.changes += 1
+            self._cond.notify_all()
+            callbacks = list(self._callbacks)
+        for cb in callbacks:
+            cb()
+
+    def alive(self) -> frozenset[T]:
+        with self._cond:
+            return frozenset(self._alive)
+
+    def wait_for(self, predicate: Callable[[frozenset[T]], bool], timeout: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: predicate(frozenset(self._alive)), timeout)
+
+    def on_change(self, callback: Callable[[], None]) -> None:
+        with self._cond:
+            self._callbacks.append(callback)
+
+    def close(self) -> None:
+        with self._net.lock:
+            if self in self._net.watchers:
+                self._net.watchers.remove(self)
+        with self._cond:
+            self._callbacks.clear()
+
+
+class MemoryBus:
+    """A shared in-memory bus; every robot of a simulation holds the same instance (or a :meth:`peer`)."""
+
+    def __init__(self, depth: int = 64, *, _net: _Network | None = None) -> None:
         self.depth = depth
-        self._subs: dict[str, list[MemorySubscription]] = defaultdict(list)
+        self._net = _net if _net is not None else _Network()
+        self._owned: list[MemorySubscription | _Token | _Server | MemoryAliveSet] = []  # type: ignore[type-arg]
+        self._closed = False
         self.published = 0
 
+    def peer(self) -> MemoryBus:
+        """Another transport on the same network."""
+        return MemoryBus(self.depth, _net=self._net)
+
     def publish(self, key: str, payload: bytes) -> None:
+        if self._closed:
+            return
         self.published += 1
-        for sub in self._subs.get(key, ()):
+        for sub in self._net.subs.get(key, ()):
             sub._put(payload)
 
     def declare(self, key: str) -> None:
@@ -48,8 +167,48 @@ class MemoryBus:
 
     def subscribe(self, key: str) -> MemorySubscription:
         sub = MemorySubscription(self, key, self.depth)
-        self._subs[key].append(sub)
+        self._net.subs[key].append(sub)
+        self._owned.append(sub)
         return sub
 
-    def close(self) -> None:
-        self._subs.clear()
+    def declare_alive(self, key: str) -> _Token:
+        token = _Token(self._net, key)
+        self._owned.append(token)
+        return token
+
+    def watch_alive(self, key_prefix: str, parse: Callable[[str], T] = str) -> MemoryAliveSet[T]:  # type: ignore[assignment]
+        watch: MemoryAliveSet[T] = MemoryAliveSet(self._net, key_prefix, parse)
+        self._owned.append(watch)
+        return watch
+
+    def serve(self, key: str, handler: Handler) -> _Server:
+        server = _Server(self._net, key, handler)
+        self._owned.append(server)
+        return server
+
+    def query(self, key: str, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
+        if self._closed:
+            return []
+        with self._net.lock:
+            servers = list(self._net.servers.get(key, ()))
+        out = []
+        for s in servers:
+            try:
+                reply = s.handler(payload)
+            except Exception:  # a server that fails answers nothing, as over a network
+                continue
+            if reply is not None:
+                out.append(reply)
+        return out
+
+    def connected(self) -> bool:
+        return not self._closed
+
+    def close(self) -> bool:
+        if self._closed:
+            return True
+        self._closed = True
+        owned, self._owned = self._owned, []
+        for thing in reversed(owned):
+            thing.close()
+        return True

@@ -30,6 +30,7 @@ import zenoh
 
 from runtime import zenohcfg
 from runtime.errors import TransportError
+from runtime.transport.base import Handler
 
 T = TypeVar("T", bound=Hashable)
 
@@ -223,6 +224,7 @@ class ZenohTransport:
         self.close_timeout = close_timeout
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list[ZenohSubscription] = []
+        self._owned: list[Any] = []  # tokens, watchers and servers, closed in reverse order
         self._closed = False
         self.published = 0
 
@@ -268,6 +270,54 @@ class ZenohTransport:
         self._subs.append(sub)
         return sub
 
+    def _own(self, thing: Any, what: str) -> Any:
+        if self._closed:
+            _undeclare(getattr(thing, "_entity", None))
+            raise TransportError(f"{what}: the transport is closed")
+        self._owned.append(thing)
+        return thing
+
+    def declare_alive(self, key: str) -> ZenohToken:
+        """Hold the liveliness token ``key`` (e.g. ``fleet/<fleet>/alive/<id>``) until closed."""
+        if self._closed:
+            raise TransportError(f"declare {key}: the transport is closed")
+        return self._own(ZenohToken(declare_alive(self.session, key)), f"declare {key}")
+
+    def watch_alive(self, key_prefix: str, parse: Callable[[str], T] = str) -> AliveWatcher[T]:  # type: ignore[assignment]
+        """Follow the liveliness tokens ``<key_prefix>/<id>`` (:class:`AliveWatcher`)."""
+        if self._closed:
+            raise TransportError(f"watch {key_prefix}: the transport is closed")
+        return self._own(AliveWatcher(self.session, key_prefix, parse=parse), f"watch {key_prefix}")
+
+    def serve(self, key: str, handler: Handler) -> ZenohServer:
+        """Answer queries on ``key`` with ``handler`` (run on Zenoh's thread) until closed."""
+        if self._closed:
+            raise TransportError(f"serve {key}: the transport is closed")
+        return self._own(ZenohServer(self.session, key, handler), f"serve {key}")
+
+    def query(self, key: str, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
+        """The replies of every server of ``key`` within ``timeout`` [s]; [] on a closed session."""
+        if self._closed:
+            return []
+        out: list[bytes] = []
+        try:
+            for reply in self.session.get(key, payload=payload, timeout=timeout):
+                if reply.ok is not None:
+                    out.append(reply.ok.payload.to_bytes())
+        except zenoh.ZError:
+            pass
+        return out
+
+    def connected(self) -> bool:
+        """Does the session reach a router right now (a peer: any other session)?"""
+        if self._closed:
+            return False
+        try:
+            info = self.session.info
+            return bool(info.routers_zid()) or bool(info.peers_zid())
+        except Exception:
+            return False
+
     def wait_matched(self, key: str, timeout: float) -> bool:
         """Wait until some subscriber matches ``key`` (as seen from here). Returns False on timeout.
 
@@ -294,11 +344,14 @@ class ZenohTransport:
         if self._closed:
             return True
         self._closed = True
-        pubs, subs = list(self._pubs.values()), list(self._subs)
+        pubs, subs, owned = list(self._pubs.values()), list(self._subs), list(self._owned)
         self._pubs.clear()
         self._subs.clear()
+        self._owned.clear()
 
         def undeclare() -> None:
+            for thing in reversed(owned):
+                thing.close()
             for sub in subs:
                 sub.close()
             for pub in pubs:
@@ -482,6 +535,7 @@ class AliveWatcher(Generic[T]):
         self._parse = parse
         self._cond = threading.Condition()
         self._alive: set[T] = set()
+        self._callbacks: list[Callable[[], None]] = []
         self.changes = 0
         try:
             self._sub: zenoh.Subscriber | None = session.liveliness().declare_subscriber(
@@ -502,6 +556,14 @@ class AliveWatcher(Generic[T]):
                 self._alive.discard(ident)
             self.changes += 1
             self._cond.notify_all()
+            callbacks = list(self._callbacks)
+        for cb in callbacks:
+            cb()
+
+    def on_change(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` after every change, on Zenoh's thread (it must not block)."""
+        with self._cond:
+            self._callbacks.append(callback)
 
     def alive(self) -> frozenset[T]:
         """The ids alive right now."""
@@ -525,4 +587,52 @@ class AliveWatcher(Generic[T]):
 
     def close(self) -> None:
         sub, self._sub = self._sub, None
+        with self._cond:
+            self._callbacks.clear()
         _undeclare(sub)
+
+
+class ZenohToken:
+    """A liveliness token held by a :class:`ZenohTransport`; :meth:`close` undeclares it."""
+
+    def __init__(self, token: zenoh.LivelinessToken) -> None:
+        self._entity: Any = token
+
+    def close(self) -> None:
+        entity, self._entity = self._entity, None
+        _undeclare(entity)
+
+
+class ZenohServer:
+    """A queryable on one key answered by a :data:`~runtime.transport.base.Handler` on Zenoh's thread."""
+
+    def __init__(self, session: zenoh.Session, key: str, handler: Handler) -> None:
+        _check_key(key)
+        self.key = key
+        self._handler = handler
+        try:
+            self._entity: Any = session.declare_queryable(key, _direct(self._on_query))
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot serve {key}: {exc}") from None
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            with query:  # finalises the query as soon as it is answered
+                p = query.payload
+                reply = self._handler(None if p is None else p.to_bytes())
+                if reply is not None:
+                    query.reply(self.key, reply)
+        except Exception:  # a failing handler or a querier that went away: nothing to answer
+            pass
+
+    def close(self) -> None:
+        entity, self._entity = self._entity, None
+        _undeclare(entity)
+
+
+def connect(config: zenoh.Config, *, timeout: float = 10.0, depth: int = DEFAULT_DEPTH,
+            close_timeout: float = 2.0) -> ZenohTransport:
+    """A :class:`ZenohTransport` over a new session opened with ``config`` (bounded by ``timeout`` [s]);
+    it owns the session. Raises :class:`TransportError`."""
+    session = open_session(config, timeout=timeout)
+    return ZenohTransport(session, depth=depth, close_timeout=close_timeout)

@@ -8,7 +8,6 @@ import asyncio
 import copy
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -19,6 +18,7 @@ from runtime.agent import Agent, AgentConfig, StartMessage, accept_start, accept
 from runtime.envelope import CONTROL_WINDOW_S, Reject
 from runtime.errors import FleetError
 from runtime.inbox import FUTURE_TICKS, Inbox
+from runtime.transport.memory import MemoryBus
 from tests.conftest import ROOT
 
 KEY = b"the fleet key of these tests"
@@ -251,57 +251,24 @@ def test_the_agent_does_not_start_from_a_replayed_start(tmp_path: Path) -> None:
 
 # -- the launcher's replies ----------------------------------------------------------------------
 
-class _Bytes:
-    def __init__(self, b: bytes) -> None:
-        self._b = b
-
-    def to_bytes(self) -> bytes:
-        return self._b
-
-
-class _Reply:
-    def __init__(self, payload: bytes) -> None:
-        self.ok = type("Sample", (), {"payload": _Bytes(payload)})()
-
-
-class _Query:
-    def __init__(self, payload: bytes | None) -> None:
-        self.payload = None if payload is None else _Bytes(payload)
-        self.replies: list[bytes] = []
-
-    def __enter__(self) -> _Query:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        pass
-
-    def reply(self, _key: str, payload: bytes) -> None:
-        self.replies.append(payload)
-
-
-class _LauncherSession:
-    """Plays the hub for deploy's functions: queries reach a MissionServer, or a replayer that
+class _LauncherSession(MemoryBus):
+    """Plays the network for deploy's functions: queries reach a MissionServer, or a replayer that
     answers every query with replies recorded earlier."""
 
     def __init__(self) -> None:
-        self.handlers: dict[str, Any] = {}
+        super().__init__()
         self.server: deploy.MissionServer | None = None
         self.recorded: dict[str, list[bytes]] = {}
         self.replay = False
         self.queries: list[bytes] = []
 
-    def declare_queryable(self, key: str, handler: Any) -> Any:
-        return type("Q", (), {"undeclare": lambda self: None})()
-
-    def get(self, key: str, payload: bytes | None = None, timeout: float | None = None) -> list[_Reply]:
+    def query(self, key: str, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
         self.queries.append(payload or b"")
         if self.replay:
-            return [_Reply(p) for p in self.recorded.get(key, [])]
-        q = _Query(payload)
-        assert self.server is not None
-        (self.server._on_mission if key.endswith("/mission") else self.server._on_clock)(q)
-        self.recorded.setdefault(key, []).extend(q.replies)
-        return [_Reply(p) for p in q.replies]
+            return list(self.recorded.get(key, []))
+        replies = super().query(key, payload, timeout)
+        self.recorded.setdefault(key, []).extend(replies)
+        return replies
 
 
 MISSION_YAML = "name: x\n"
@@ -346,9 +313,7 @@ def test_a_clock_reply_is_not_a_mission_reply_and_queries_without_a_nonce_get_no
     assert exc.value.reason == "malformed"
     assert deploy.check_reply(s.server.clock_reply(nonce), "clock", FLEET, nonce, KEY)["run"] == RUN_B
     for payload in (None, b"", b"\xc1", deploy.query_payload(b"short")):
-        q = _Query(payload)
-        s.server._on_clock(q)
-        assert q.replies == []
+        assert s.query(deploy.clock_key(FLEET), payload) == []
     assert s.server.refused == 4
 
 
