@@ -3,23 +3,32 @@
 The launcher validates the mission, opens the hub (a Zenoh router on a loopback
 UDP port the OS picks), spawns one ``fleet agent`` per robot (or only the ids of
 ``--only``; the others are expected from other hosts), waits until every
-expected robot is alive (Zenoh liveliness), publishes the start time (and
+expected robot is alive (liveliness), publishes the start time (and
 repeats it, so a late or restarted agent can join), shows progress, and at the
 end merges the agents' own recordings into the run directory. Ctrl-C or
 SIGTERM stops every child it started within 2 s and still writes a readable run
 directory; an agent that dies is reported with its exit code and last log lines
 and the run carries on without it.
+
+The launcher is an ``async with`` resource on one event loop (:meth:`Launcher.main`):
+entering opens the hub process, its transport (the only way it talks to the fleet:
+``runtime.transport``), the mission server, its liveliness token and watch; leaving
+stops the children and closes all of it in reverse order, on every exit path. The
+run is a TaskGroup of named loops (start repeater, supervision, children, liveliness,
+fault injection, progress, end); waits are on events (a liveliness change from the
+transport, a child's exit from its pidfd, a signal), not polls. Signals are handled
+on the event loop (``loop.add_signal_handler``) until the run directory is written.
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import math
 import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -153,8 +162,20 @@ class Launcher:
         if bad:
             raise FleetError(f"--only: robot {bad[0]} does not exist (robots.count is {n})")
         self.local = only
-        self.stop = threading.Event()
+        self.stop = asyncio.Event()
+        """Set by SIGINT or SIGTERM: the run stops (every loop is cancelled, the children are stopped)."""
         self.interrupted = False
+        self.started = False
+        self._stack = contextlib.AsyncExitStack()
+        self._alive_changed = asyncio.Event()  # a liveliness token came or went (set from the transport)
+        self._child_exit = asyncio.Event()  # a child process exited (set from its pidfd)
+        self._reconnected = asyncio.Event()  # the launcher's transport reaches its hub
+        self._pidfds: set[int] = set()
+        self._connected = True
+        self._settle_until = 0.0  # monotonic: liveliness is not judged before (the session is coming back)
+        self._last_beat = time.monotonic()
+        self._pending: list[Any] = []  # robot faults still to inject, in time order
+        self._conts: list[tuple[float, int]] = []  # (mission time, robot) of SIGCONTs due
         self.children: dict[int, Child] = {}
         self.retired: list[Child] = []
         self.run_dir: Path | None = None
@@ -178,25 +199,54 @@ class Launcher:
         out = self.cfg.echo if self.cfg.echo is not None else sys.stderr
         print(text, file=out, flush=True)
 
-    def _on_signal(self, signum: int, _frame: object) -> None:
+    def _on_signal(self) -> None:
+        """SIGINT or SIGTERM, on the event loop: stop. A second one only says that the run directory is
+        being written: the handler stays until it is."""
         self.interrupted = True
         self.signals += 1
-        if self.signals == 2:  # the handler stays ours until the run directory is written
+        if self.signals == 2:
             print("fleet run: already stopping; the run directory is being written", file=sys.stderr, flush=True)
         self.stop.set()
 
     # ----------------------------------------------------------------------------------
-    def run(self) -> RunResult:
-        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    async def main(self) -> RunResult:
+        """The whole run: open (``async with``), run, close, then merge and judge it."""
+        loop = asyncio.get_running_loop()
+        handled = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, self._on_signal)
+                handled.append(sig)
+            except (ValueError, RuntimeError, NotImplementedError):  # not the main thread
+                pass
         try:
-            return self._run()
+            async with self:
+                code = await self.run()
+            assert self.run_dir is not None
+            return await asyncio.to_thread(self._finish, self.run_dir, code, started=self.started)
         finally:  # only now: a second Ctrl-C while the run directory is written must not cut it short
-            for s, h in old.items():
-                signal.signal(s, h)
+            for sig in handled:
+                loop.remove_signal_handler(sig)
             if self.run_dir is not None:
                 rundir.release_run_dir(self.run_dir)
 
-    def _run(self) -> RunResult:
+    async def __aenter__(self) -> Launcher:
+        """Open everything the run needs, in order; what was opened is closed in reverse order, by
+        :meth:`__aexit__` or on a failure here: the hub process, the launcher's transport, the
+        mission server, its liveliness token and watch, the status subscriptions, the children."""
+        stack = contextlib.AsyncExitStack()
+        try:
+            await self._open(stack)
+        except BaseException:
+            await stack.aclose()
+            raise
+        self._stack = stack
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self._stack.aclose()
+
+    async def _open(self, stack: contextlib.AsyncExitStack) -> None:
         from runtime.hubproc import HUB_LEASE_MS, HubProcess
 
         m = self.mission
@@ -206,54 +256,61 @@ class Launcher:
         mission_file = rundir.write_mission(run_dir, m.resolved())
         (run_dir / "logs").mkdir(exist_ok=True)
         (run_dir / "robots").mkdir(exist_ok=True)  # the recordings, local or fetched (or copied) from other hosts
-        t_launch = time.monotonic()
+        self._t_launch = time.monotonic()
         self.run_id = auth.new_run_id()  # binds every start, stop and reply to this run
-        code = 0
-        started = False
-        # Built in order, closed in reverse: hub process, transport, servers, token, watch, subscriptions.
-        with contextlib.ExitStack() as stack:
-            if self.cfg.router:
-                hub, endpoint = connect_launcher(self.cfg.router, self._security("launcher"), self.cfg.zenoh_config)
-            else:
-                # The hub runs in a process of its own: a launcher that is stopped or busy does not
-                # stop the fleet's traffic, and a hub that stops answering can be replaced.
-                self.hubproc = HubProcess(self._hub_spec(HUB_LEASE_MS), run_dir / "logs" / "hub.log")
-                stack.callback(self.hubproc.close)
-                self.hubproc.start()
-                hub, endpoint = connect_launcher(self.hubproc.endpoint, self._security("launcher"),
-                                                 lease_ms=HUB_LEASE_MS)
-            stack.callback(hub.close)
-            self.timing["hub_ready_s"] = time.monotonic() - t_launch
-            server = MissionServer(hub, m.fleet, mission_file.read_text(), self.cfg.fleet_key, run=self.run_id)
-            stack.callback(server.close)
-            hub.declare_alive(keys.launcher_key(m.fleet))  # robots follow it; closed with the transport
-            watcher = hub.watch_alive(f"fleet/{m.fleet}/alive", int)
-            status = {i: hub.subscribe(keys.status_key(m.fleet, i)) for i in range(m.n_robots)}
-            self.run_dir, self.hub_endpoint, self.mission_file = run_dir, endpoint, mission_file
-            try:
-                self._write_pids()
-                self._spawn_in_waves(mission_file, endpoint, run_dir, watcher)
-                expected = set(range(m.n_robots))
-                timeout = self._alive_timeout()
-                if not self._wait_alive(watcher, expected, timeout, endpoint):
-                    code = EXIT_FAILED if not self.interrupted else EXIT_INTERRUPTED
-                    return self._finish(run_dir, code, started=False)
-                self.timing["all_alive_s"] = time.monotonic() - t_launch
-                self._spawn_standbys(mission_file, endpoint, run_dir)
-                t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
-                start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger, run=self.run_id)
-                self.timing["launch_to_start_s"] = self.timing["all_alive_s"] + self.cfg.start_lead
-                self.say(f"fleet run {m.name}: {m.n_robots} robots alive "
-                         f"({len(self.local)} local) in {self.timing['all_alive_s']:.2f} s; "
-                         f"hub {endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
-                started = True
-                self.timing["start_unix_ns"] = start.t0_unix_ns
-                code = self._supervise(hub, start, watcher, status)
-            finally:
-                self._stop_children(hub)
-                if started:
-                    self._fetch_remote(hub)
-        return self._finish(run_dir, code, started=started)
+        if self.cfg.router:
+            hub, endpoint = await asyncio.to_thread(connect_launcher, self.cfg.router, self._security("launcher"),
+                                                    self.cfg.zenoh_config)
+        else:
+            # The hub runs in a process of its own: a launcher that is stopped or busy does not
+            # stop the fleet's traffic, and a hub that stops answering can be replaced.
+            self.hubproc = HubProcess(self._hub_spec(HUB_LEASE_MS), run_dir / "logs" / "hub.log")
+            stack.push_async_callback(asyncio.to_thread, self.hubproc.close)
+            await asyncio.to_thread(self.hubproc.start)
+            hub, endpoint = await asyncio.to_thread(connect_launcher, self.hubproc.endpoint,
+                                                    self._security("launcher"), lease_ms=HUB_LEASE_MS)
+        stack.push_async_callback(asyncio.to_thread, hub.close)
+        self.hub = hub
+        self.timing["hub_ready_s"] = time.monotonic() - self._t_launch
+        server = MissionServer(hub, m.fleet, mission_file.read_text(), self.cfg.fleet_key, run=self.run_id)
+        stack.callback(server.close)
+        hub.declare_alive(keys.launcher_key(m.fleet))  # robots follow it; closed with the transport
+        loop = asyncio.get_running_loop()
+        self.watcher = hub.watch_alive(f"fleet/{m.fleet}/alive", int)
+        self.watcher.on_change(lambda: _set_threadsafe(loop, self._alive_changed))
+        self.status = {i: hub.subscribe(keys.status_key(m.fleet, i)) for i in range(m.n_robots)}
+        self.run_dir, self.hub_endpoint, self.mission_file = run_dir, endpoint, mission_file
+        stack.callback(self._unwatch_exits)
+        stack.push_async_callback(self._wind_down)  # first of all at the end: the children stop
+
+    async def _wind_down(self) -> None:
+        """The robots are told to stop, then signalled; remote robots' recordings are fetched."""
+        await asyncio.to_thread(self._stop_children, self.hub)
+        if self.started:
+            await asyncio.to_thread(self._fetch_remote, self.hub)
+
+    async def run(self) -> int:
+        """Spawn the local robots, wait until every robot is alive, start, supervise; the exit code."""
+        m = self.mission
+        assert self.run_dir is not None
+        assert self.mission_file is not None
+        assert self.hub_endpoint is not None
+        run_dir, mission_file, endpoint = self.run_dir, self.mission_file, self.hub_endpoint
+        self._write_pids()
+        await self._spawn_in_waves(mission_file, endpoint, run_dir)
+        if not await self._wait_alive(set(range(m.n_robots)), self._alive_timeout(), endpoint):
+            return EXIT_FAILED if not self.interrupted else EXIT_INTERRUPTED
+        self.timing["all_alive_s"] = time.monotonic() - self._t_launch
+        self._spawn_standbys(mission_file, endpoint, run_dir)
+        t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
+        start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger, run=self.run_id)
+        self.timing["launch_to_start_s"] = self.timing["all_alive_s"] + self.cfg.start_lead
+        self.say(f"fleet run {m.name}: {m.n_robots} robots alive "
+                 f"({len(self.local)} local) in {self.timing['all_alive_s']:.2f} s; "
+                 f"hub {endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
+        self.started = True
+        self.timing["start_unix_ns"] = start.t0_unix_ns
+        return await self._supervise(start)
 
     def _spawn(self, i: int, mission_file: Path, endpoint: str, run_dir: Path, restart: int = 0,
                standby: bool = False) -> None:
@@ -277,6 +334,7 @@ class Launcher:
                 env=self._child_env(),
             )
         child = Child(i, proc, log_path, restart=restart)
+        self._watch_exit(proc)
         if standby:
             self.standby[(i, restart)] = child
         else:
@@ -385,7 +443,45 @@ class Launcher:
             env.pop(auth.ENV_VAR, None)  # an unsigned fleet: children must not sign either
         return env
 
-    def _spawn_in_waves(self, mission_file: Path, endpoint: str, run_dir: Path, watcher: Any) -> None:
+    def _watch_exit(self, proc: subprocess.Popen[bytes]) -> None:
+        """Set :attr:`_child_exit` when ``proc`` exits (its pidfd becomes readable on the event loop)."""
+        try:
+            loop = asyncio.get_running_loop()
+            fd = os.pidfd_open(proc.pid)
+        except (RuntimeError, AttributeError, OSError):  # no loop, or no pidfd: the supervision tick sees it
+            self._child_exit.set()
+            return
+
+        def exited() -> None:
+            self._unwatch(fd)
+            self._child_exit.set()
+
+        self._pidfds.add(fd)
+        loop.add_reader(fd, exited)
+
+    def _unwatch(self, fd: int) -> None:
+        if fd in self._pidfds:
+            self._pidfds.discard(fd)
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(fd)
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+    def _unwatch_exits(self) -> None:
+        for fd in list(self._pidfds):
+            self._unwatch(fd)
+
+    async def _wait_any(self, *events: asyncio.Event, within: float | None) -> None:
+        """Until one of ``events`` is set, :attr:`stop` is set, or ``within`` [s] passes."""
+        waits = [asyncio.ensure_future(e.wait()) for e in (*events, self.stop)]
+        try:
+            await asyncio.wait(waits, timeout=None if within is None else max(0.0, within),
+                               return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for w in waits:
+                w.cancel()
+
+    async def _spawn_in_waves(self, mission_file: Path, endpoint: str, run_dir: Path) -> None:
         """Start the local agents a wave at a time, each once the previous one is alive: a
         large fleet starting at once on a small machine makes the imports and the hub's
         session set-up compete, and late connections time out."""
@@ -398,17 +494,25 @@ class Launcher:
                 self._spawn(i, mission_file, endpoint, run_dir)
             deadline = time.monotonic() + 30.0
             while not self.stop.is_set() and time.monotonic() < deadline:
+                self._alive_changed.clear()
+                self._child_exit.clear()
                 dead = {i for i in batch if self.children[i].proc.poll() is not None}
-                if watcher.wait_for(lambda alive, b=batch, d=dead: set(b) <= alive | d, timeout=0.2):
+                if set(batch) <= self.watcher.alive() | dead:
                     break
+                await self._wait_any(self._alive_changed, self._child_exit, within=deadline - time.monotonic())
 
-    def _wait_alive(self, watcher: Any, expected: set[int], timeout: float, endpoint: str) -> bool:
-        deadline = time.monotonic() + timeout
+    async def _wait_alive(self, expected: set[int], limit: float, endpoint: str) -> bool:
+        """Until every robot of ``expected`` is alive (True), or some are not within ``limit`` [s] or
+        exited first (False, said why), or a signal came (False). Woken by liveliness and exits."""
+        deadline = time.monotonic() + limit
         while not self.stop.is_set():
-            if watcher.wait_alive(expected, timeout=0.1):
+            self._alive_changed.clear()
+            self._child_exit.clear()
+            alive = self.watcher.alive()
+            if expected <= alive:
                 return True
             self._reap(started=False)
-            missing_now = expected - watcher.alive()
+            missing_now = expected - alive
             dead = {i for i, c in self.children.items() if c.proc.poll() is not None}
             if time.monotonic() > deadline or (missing_now and missing_now <= dead):
                 missing = sorted(missing_now)
@@ -419,98 +523,196 @@ class Launcher:
                     parts.append(f"local {id_ranges(local)} (see {self.children[local[0]].log_path.parent})")
                 if remote:
                     parts.append(f"remote {id_ranges(remote)}, expected to connect to {endpoint}")
-                why = "exited before becoming alive" if missing_now <= dead else f"not alive after {timeout:g} s"
+                why = "exited before becoming alive" if missing_now <= dead else f"not alive after {limit:g} s"
                 self.say(f"fleet run: robots {why}: " + "; ".join(parts))
                 return False
+            await self._wait_any(self._alive_changed, self._child_exit, within=deadline - time.monotonic())
         return False
 
-    def _supervise(self, hub: Any, start: StartMessage, watcher: Any, status: dict[int, Any]) -> int:
+    # -- the run's loops: each is one task of the supervision's TaskGroup ------------------------
+    async def _supervise(self, start: StartMessage) -> int:
+        """Run the named loops (start repeater, hub supervision, children, liveliness, fault injection,
+        progress, end) until the mission's end, the robots' end or a signal; the exit code."""
         m = self.mission
-        period = m.sample_time / start.speed
+        self._start = start
+        self._period = m.sample_time / start.speed
         n_ticks = int(math.floor(m.duration / m.sample_time + 1e-9)) + 1
-        t0 = start.t0_unix_ns * 1e-9
-        end_wall = t0 + (n_ticks - 1) * period
-        start_key = keys.ctl_key(m.fleet, "start")
-        last_start = 0.0
-        failed = False
-        latest: dict[int, dict[str, Any]] = {}
-        seen_alive = set(watcher.alive())
+        self._t0 = start.t0_unix_ns * 1e-9
+        end_wall = self._t0 + (n_ticks - 1) * self._period
         faults = getattr(m, "robot_faults", None)
-        pending = [f for f in faults.timed() if f.robot in self.local] if faults is not None else []
-        conts: list[tuple[float, int]] = []  # (mission time, robot) of SIGCONTs due
-        restarts: dict[int, int] = {}
-        last_loop = time.monotonic()
-        hub_silent_since: float | None = None  # monotonic time our session lost its hub
-        settle_until = 0.0  # after a stall of the launcher itself, give its session time to come back
-        with LazyProgress(m.duration, f"run {m.name}", enabled=self.cfg.progress, delay=0.0) as bar:
-            while not self.stop.is_set():
-                now = time.time()
-                mono = time.monotonic()
-                t_now = (now - t0) * start.speed
-                if mono - last_loop > max(1.0, 5 * period):  # we were stopped (SIGSTOP, Ctrl-Z) or starved
-                    self._hub_event(t_now, "launcher_stalled", f"the launcher did not run for {mono - last_loop:.1f} s "
-                                    "(the robots and the hub went on)")
-                    settle_until = mono + HUB_SILENT_S
-                last_loop = mono
-                connected = hub.connected()
-                if not connected:
-                    if hub_silent_since is None:
-                        hub_silent_since = mono
-                        self._hub_event(t_now, "hub_lost", "the launcher lost its hub")
-                    self._check_hub(t_now, mono, hub_silent_since, settle_until)
-                    last_loop = time.monotonic()  # the check may block for a moment: not a stall
-                elif hub_silent_since is not None:
-                    self.hub_down_s += mono - hub_silent_since
-                    self._hub_event(t_now, "hub_back", f"the launcher reaches its hub again after "
-                                    f"{mono - hub_silent_since:.1f} s")
-                    hub_silent_since = None
-                    settle_until = mono + 1.0  # liveliness tokens come back a moment after the session
-                if connected and now - last_start >= START_REPEAT_S:
-                    try:
-                        hub.publish(start_key, start.encode(m.fleet, self.cfg.fleet_key))  # stamped now
-                    except Exception:  # a session in the middle of reconnecting
-                        pass
-                    last_start = now
-                while pending and pending[0].at <= t_now:
-                    self._inject(pending.pop(0), t_now, conts, restarts)
-                for item in [c for c in conts if c[0] <= t_now]:
-                    conts.remove(item)
-                    child = self.children.get(item[1])
-                    if child is not None and child.proc.poll() is None:
-                        _signal(child.proc, signal.SIGCONT)
-                        self._fault_event(t_now, "resume", item[1], f"robot {item[1]} resumed (SIGCONT)")
-                failed |= self._reap(started=True)
-                if connected and mono >= settle_until:
-                    alive_now = set(watcher.alive())
-                    # After the last tick the robots leave as they should: only earlier is it news.
-                    for i in sorted(seen_alive - alive_now) if t_now < m.duration else ():
-                        if i in self.expect_gone or (faults is not None and faults.stalled(i, t_now)):
-                            self.expect_gone.discard(i)
-                            continue  # the mission's own fault, already reported when it was injected
-                        self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is gone (its liveliness token was dropped)")
-                        self.lost_robots.setdefault(i, t_now)
-                    for i in sorted(alive_now - seen_alive):
-                        self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is back")
-                        self.lost_robots.pop(i, None)
-                    seen_alive = alive_now
-                running = [c for c in self.children.values() if c.proc.poll() is None]
-                if now > end_wall + max(2.0, 10 * period) or (self.children and not running and now > t0
-                                                                and not pending):
-                    break
-                t_mission = max(0.0, min(m.duration, (now - t0) * start.speed))
-                bar.update(t_mission, _progress_info(status, latest, watcher, m.n_robots))
-                # Sleep until the next scheduled fault is due (mission time runs `speed` x faster).
-                due = [f.at for f in pending[:1]] + [c[0] for c in conts]
-                wait = 0.1 if not due else min(0.1, max(0.0, t0 + min(due) / start.speed - time.time()))
-                self.stop.wait(wait)
-        if hub_silent_since is not None:
-            self.hub_down_s += time.monotonic() - hub_silent_since
-            self._hub_event((time.time() - t0) * start.speed, "hub_lost_at_end",
-                            f"the hub was unreachable for the last {time.monotonic() - hub_silent_since:.1f} s")
+        self._faults = faults
+        self._pending = [f for f in faults.timed() if f.robot in self.local] if faults is not None else []
+        self._failed = False
+        self._hub_silent_since: float | None = None  # monotonic time our transport lost its hub
+        self._hub_check: asyncio.Task[None] | None = None
+        self._last_beat = time.monotonic()
+        self._reconnected.set()
+        done = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        loop.call_later(max(0.0, self._t0 - time.time()), self._child_exit.set)  # no robot left: ends after t0
+        try:
+            async with asyncio.TaskGroup() as tg:
+                self._tg = tg
+                loops = [
+                    tg.create_task(self._start_repeater(), name="start repeater"),
+                    tg.create_task(self._supervision(), name="supervision"),
+                    tg.create_task(self._children_loop(done), name="children"),
+                    tg.create_task(self._liveliness_loop(), name="liveliness"),
+                    tg.create_task(self._fault_loop(), name="fault injection"),
+                    tg.create_task(self._progress_loop(), name="progress"),
+                    tg.create_task(self._end_loop(end_wall + max(2.0, 10 * self._period), done), name="end"),
+                ]
+                await self._wait_any(done, within=None)
+                for task in loops:
+                    task.cancel()
+                if self._hub_check is not None:
+                    self._hub_check.cancel()
+        except BaseExceptionGroup as group:  # a loop failed: its own error, not a group of one
+            if len(group.exceptions) == 1:
+                raise group.exceptions[0] from None
+            raise
+        self._failed |= self._reap(started=True)
+        if self._hub_silent_since is not None:
+            self.hub_down_s += time.monotonic() - self._hub_silent_since
+            self._hub_event(self._t_now(), "hub_lost_at_end",
+                            f"the hub was unreachable for the last {time.monotonic() - self._hub_silent_since:.1f} s")
         if self.interrupted:
             self.say("fleet run: interrupted; stopping every robot")
             return EXIT_INTERRUPTED
-        return EXIT_FAILED if failed else EXIT_OK
+        return EXIT_FAILED if self._failed else EXIT_OK
+
+    def _t_now(self) -> float:
+        """Mission time now [s] (it runs ``speed`` times wall time from the start)."""
+        return (time.time() - self._t0) * self._start.speed
+
+    def _stall_check(self) -> None:
+        """Note a stall of the launcher itself (SIGSTOP, Ctrl-Z, starvation): its loops did not run."""
+        mono = time.monotonic()
+        if mono - self._last_beat > max(1.0, 5 * self._period):
+            self._hub_event(self._t_now(), "launcher_stalled", f"the launcher did not run for "
+                            f"{mono - self._last_beat:.1f} s (the robots and the hub went on)")
+            self._settle_until = mono + HUB_SILENT_S  # give its session time to come back
+        self._last_beat = mono
+
+    async def _start_repeater(self) -> None:
+        """The start, stamped anew every START_REPEAT_S while the hub is reachable: a late or restarted
+        agent joins with it."""
+        m, key = self.mission, self.cfg.fleet_key
+        start_key = keys.ctl_key(m.fleet, "start")
+        while True:
+            await self._reconnected.wait()
+            try:
+                self.hub.publish(start_key, self._start.encode(m.fleet, key))  # stamped now
+            except Exception:  # a session in the middle of reconnecting
+                pass
+            await asyncio.sleep(START_REPEAT_S)
+
+    async def _supervision(self) -> None:
+        """The hub, ten times a second: lost, back, or to be replaced (on a thread: it may take a while)."""
+        while True:
+            self._stall_check()
+            mono = time.monotonic()
+            connected = self.hub.connected()
+            if not connected:
+                if self._hub_silent_since is None:
+                    self._hub_silent_since = mono
+                    self._reconnected.clear()
+                    self._hub_event(self._t_now(), "hub_lost", "the launcher lost its hub")
+                if self._hub_check is None or self._hub_check.done():
+                    self._hub_check = self._tg.create_task(
+                        asyncio.to_thread(self._check_hub, self._t_now(), mono, self._hub_silent_since,
+                                          self._settle_until), name="hub check")
+            elif self._hub_silent_since is not None:
+                self.hub_down_s += mono - self._hub_silent_since
+                self._hub_event(self._t_now(), "hub_back", f"the launcher reaches its hub again after "
+                                f"{mono - self._hub_silent_since:.1f} s")
+                self._hub_silent_since = None
+                self._settle_until = mono + 1.0  # liveliness tokens come back a moment after the session
+                self._reconnected.set()
+            if connected != self._connected:
+                self._connected = connected
+                self._alive_changed.set()  # judge liveliness again, now or once settled
+            if self._child_exit_unwatched():
+                self._child_exit.set()
+            await asyncio.sleep(0.1)
+
+    def _child_exit_unwatched(self) -> bool:
+        """Without pidfds (not Linux), exits are seen here."""
+        return not self._pidfds and any(c.proc.poll() is not None and not c.reported for c in self.children.values())
+
+    async def _children_loop(self, done: asyncio.Event) -> None:
+        """Report children that exit; the run ends when no local robot is left, none is due back, and
+        the start has passed."""
+        while True:
+            await self._child_exit.wait()
+            self._child_exit.clear()
+            self._failed |= self._reap(started=True)
+            running = [c for c in self.children.values() if c.proc.poll() is None]
+            if self.children and not running and time.time() > self._t0 and not self._pending:
+                done.set()
+                return
+
+    async def _liveliness_loop(self) -> None:
+        """Robots whose token went (lost) or came back, judged when the hub is reachable and settled."""
+        m, faults = self.mission, self._faults
+        seen_alive = set(self.watcher.alive())
+        while True:
+            await self._alive_changed.wait()
+            self._alive_changed.clear()
+            self._stall_check()
+            if not self._connected:
+                continue  # judged again when the hub is back (supervision sets the event)
+            wait = self._settle_until - time.monotonic()
+            if wait > 0:
+                await asyncio.sleep(wait)
+                self._alive_changed.set()
+                continue
+            t_now = self._t_now()
+            alive_now = set(self.watcher.alive())
+            # After the last tick the robots leave as they should: only earlier is it news.
+            for i in sorted(seen_alive - alive_now) if t_now < m.duration else ():
+                if i in self.expect_gone or (faults is not None and faults.stalled(i, t_now)):
+                    self.expect_gone.discard(i)
+                    continue  # the mission's own fault, already reported when it was injected
+                self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is gone (its liveliness token was dropped)")
+                self.lost_robots.setdefault(i, t_now)
+            for i in sorted(alive_now - seen_alive):
+                self.say(f"fleet run: t = {t_now:.1f} s: robot {i} is back")
+                self.lost_robots.pop(i, None)
+            seen_alive = alive_now
+
+    async def _fault_loop(self) -> None:
+        """The mission's robot faults (kill, restart, stall and its SIGCONT), each at its mission time."""
+        restarts: dict[int, int] = {}
+        while self._pending or self._conts:
+            due = min([f.at for f in self._pending[:1]] + [c[0] for c in self._conts])
+            wait = self._t0 + due / self._start.speed - time.time()
+            if wait > 0:
+                await asyncio.sleep(wait)
+            t_now = self._t_now()
+            while self._pending and self._pending[0].at <= t_now:
+                self._inject(self._pending.pop(0), t_now, self._conts, restarts)
+            for item in [c for c in self._conts if c[0] <= t_now]:
+                self._conts.remove(item)
+                child = self.children.get(item[1])
+                if child is not None and child.proc.poll() is None:
+                    _signal(child.proc, signal.SIGCONT)
+                    self._fault_event(t_now, "resume", item[1], f"robot {item[1]} resumed (SIGCONT)")
+        self._child_exit.set()  # nothing more is due: the children loop may end the run
+
+    async def _progress_loop(self) -> None:
+        m = self.mission
+        latest: dict[int, dict[str, Any]] = {}
+        with LazyProgress(m.duration, f"run {m.name}", enabled=self.cfg.progress, delay=0.0) as bar:
+            while True:
+                t_mission = max(0.0, min(m.duration, self._t_now()))
+                bar.update(t_mission, _progress_info(self.status, latest, self.watcher, m.n_robots))
+                await asyncio.sleep(0.1)
+
+    async def _end_loop(self, end_wall: float, done: asyncio.Event) -> None:
+        """The mission's end (wall clock) plus a grace for the last messages."""
+        await asyncio.sleep(max(0.0, end_wall - time.time()))
+        done.set()
 
     def _hub_event(self, t: float, kind: str, detail: str) -> None:
         self.hub_events.append({"t": t, "kind": kind, "robot": None, "detail": detail})
@@ -796,6 +998,12 @@ def _cpu_state(pid: int | None) -> tuple[str, float] | None:
         return None
 
 
+def _set_threadsafe(loop: asyncio.AbstractEventLoop, event: asyncio.Event) -> None:
+    """Set ``event`` from another thread (a transport's callback); never blocks, never raises."""
+    with contextlib.suppress(RuntimeError):  # the loop is already closed: nobody waits any more
+        loop.call_soon_threadsafe(event.set)
+
+
 def _close_pipe(proc: subprocess.Popen[bytes]) -> None:
     try:
         if proc.stdin is not None:
@@ -831,4 +1039,6 @@ def _progress_info(status: dict[int, Any], latest: dict[int, dict[str, Any]], wa
 
 
 def launch(cfg: RunConfig) -> RunResult:
-    return Launcher(cfg).run()
+    """``fleet run``: the launcher on an event loop of its own."""
+    launcher = Launcher(cfg)
+    return asyncio.run(launcher.main())

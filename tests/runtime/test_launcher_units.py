@@ -7,3 +7,76 @@ def test_id_ranges_read_like_a_person_would_write_them() -> None:
     assert id_ranges([4, 2, 3]) == "2-4"
     assert id_ranges(list(range(200))) == "0-199"
     assert id_ranges([]) == ""
+
+
+def _launcher(tmp_path, **kw):  # noqa: ANN001, ANN202
+    from runtime.launcher import Launcher, RunConfig
+    from tests.conftest import CONFIGS
+
+    return Launcher(RunConfig(mission=CONFIGS / "quick.yaml", out=tmp_path / "run", progress=False, **kw))
+
+
+def test_waiting_for_the_robots_wakes_on_liveliness_not_on_a_timer(tmp_path) -> None:  # noqa: ANN001
+    """The launcher's wait for every robot looks at the alive set once per change it is told of:
+    the number of looks is set by the events, however long they take to come."""
+    import asyncio
+
+    from runtime.transport.memory import MemoryBus
+
+    launcher = _launcher(tmp_path)
+    bus = MemoryBus()
+    robots = bus.peer()
+    watch = bus.watch_alive("fleet/f/alive", int)
+    looks = [0]
+    real_alive = watch.alive
+
+    def alive() -> frozenset[int]:
+        looks[0] += 1
+        return real_alive()
+
+    watch.alive = alive  # type: ignore[method-assign]
+    launcher.watcher = watch
+
+    async def main() -> bool:
+        loop = asyncio.get_running_loop()
+        watch.on_change(lambda: loop.call_soon_threadsafe(launcher._alive_changed.set))
+        for k, i in enumerate((0, 1, 2)):  # three robots, well apart
+            loop.call_later(0.3 * (k + 1), robots.declare_alive, f"fleet/f/alive/{i}")
+        return await launcher._wait_alive({0, 1, 2}, 30.0, "udp/127.0.0.1:1")
+
+    assert asyncio.run(main())
+    assert looks[0] == 4  # before any robot, then once per robot
+    bus.close()
+    robots.close()
+
+
+def test_the_launcher_closes_everything_it_opened_when_its_run_fails(tmp_path) -> None:  # noqa: ANN001
+    """``async with Launcher``: a failure inside still stops the hub process, closes the transport
+    (its liveliness token and watch)."""
+    import asyncio
+    import os
+    import signal
+
+    import pytest
+
+    from runtime import rundir
+
+    launcher = _launcher(tmp_path)
+
+    async def main() -> None:
+        async with launcher:
+            assert launcher.hubproc.alive()
+            assert launcher.hub.connected()
+            raise RuntimeError("the run failed")
+
+    try:
+        with pytest.raises(RuntimeError, match="the run failed"):
+            asyncio.run(main())
+        assert not launcher.hubproc.alive()
+        assert not launcher.hub.connected()
+        assert launcher.hub.query("hub/ping", None, 0.2) == []
+    finally:
+        pid = launcher.hubproc.pid if launcher.hubproc is not None else None
+        if pid is not None and launcher.hubproc.alive():
+            os.kill(pid, signal.SIGKILL)
+        rundir.release_run_dir(launcher.run_dir)
