@@ -93,8 +93,69 @@ def _int(m: dict[str, Any], key: str) -> int:
     return v
 
 
+class Opened(bytes):
+    """A received payload (it is those bytes) unpacked once: its msgpack map and where the map ends.
+
+    The wire layout is the map, then (with a fleet key) its HMAC tag of
+    :data:`runtime.auth.TAG_BYTES`. A layer that needs a field before the receiver's
+    validation (the fault injector needs ``sent``) opens the payload with :func:`open_payload`
+    and passes the :class:`Opened` on; :func:`decode` then checks the tag over the same bytes
+    and validates the map it already has, instead of unpacking again.
+    """
+
+    map: dict[str, Any] | None
+    """The map at the start of the payload; None if the payload does not start with one."""
+    end: int
+    """Where the map ends (the tag, if any, follows)."""
+    error: str
+
+    @property
+    def sent(self) -> float | None:
+        """The envelope's ``sent`` [s], or None when there is no map with a finite numeric one."""
+        sent = self.map.get("sent") if self.map is not None else None
+        if isinstance(sent, bool) or not isinstance(sent, int | float) or not math.isfinite(sent):
+            return None
+        return float(sent)
+
+
+def open_payload(payload: bytes) -> Opened:
+    """``payload`` unpacked once (no validation, no tag check): see :class:`Opened`."""
+    if isinstance(payload, Opened):
+        return payload
+    out = Opened(payload)
+    out.map, out.end, out.error = None, len(payload), ""
+    try:
+        m = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except msgpack.ExtraData as extra:  # a map followed by something: the HMAC tag, if sealed
+        m = extra.unpacked
+        out.end = len(payload) - len(extra.extra)
+        out.error = "ExtraData"
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        out.error = type(exc).__name__
+        return out
+    if isinstance(m, dict):
+        out.map = m
+    elif not out.error:
+        out.error = "not a map"
+    return out
+
+
 def _body(payload: bytes, key: bytes | None) -> dict[str, Any]:
-    """The msgpack map of a payload, its HMAC tag checked first with a fleet ``key``."""
+    """The msgpack map of a payload, its HMAC tag checked first with a fleet ``key``.
+
+    An :class:`Opened` payload is not unpacked again: with a key, the tag is checked over the
+    bytes before its map's end; without one, the map must be the whole payload."""
+    if isinstance(payload, Opened):
+        if key is not None:
+            if auth.verify(key, payload) is None:
+                raise Reject("auth", "missing or invalid HMAC tag")
+            if payload.map is not None and payload.end == len(payload) - auth.TAG_BYTES:
+                return payload.map
+            payload = bytes(payload)  # the tag verified over bytes that are not exactly one map: unpack them
+        elif payload.map is not None and payload.end == len(payload):
+            return payload.map
+        else:
+            raise Reject("malformed", payload.error or "not a map")
     if key is not None:
         body = auth.verify(key, payload)
         if body is None:

@@ -33,11 +33,11 @@ from dataclasses import dataclass, field
 from statistics import NormalDist
 from typing import Any
 
-import msgpack
 import numpy as np
 
 from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
+from runtime.envelope import open_payload
 from runtime.errors import MissionError
 from runtime.keys import est_key
 from runtime.topology import Edge, Schedule, parse_edges
@@ -412,22 +412,6 @@ def _parse_partition(raw: object, path: str, n_robots: int) -> Partition:
 # ----------------------------------------------------------------------------- the wrapper
 
 
-def _peek_sent(payload: bytes) -> float | None:
-    """The envelope's ``sent`` [s], or None when the payload is not a map with a finite one."""
-    try:
-        m = msgpack.unpackb(payload, raw=False)
-    except msgpack.ExtraData as extra:  # an authenticated message: the HMAC tag follows the map
-        m = extra.unpacked
-    except Exception:  # msgpack raises several unrelated types on garbage
-        return None
-    if not isinstance(m, dict):
-        return None
-    sent = m.get("sent")
-    if isinstance(sent, bool) or not isinstance(sent, int | float) or not math.isfinite(sent):
-        return None
-    return float(sent)
-
-
 def link_rng(seed: int, j: int, i: int) -> np.random.Generator:
     """The random stream of link j->i for mission seed ``seed``."""
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 0xFA17, j, i])))
@@ -436,7 +420,9 @@ def link_rng(seed: int, j: int, i: int) -> np.random.Generator:
 class FaultySubscription:
     """The link j->i: the inner subscription's payloads, faulted.
 
-    Each payload is peeked for its ``sent`` time. One that is not a msgpack map
+    Each payload is opened once (:func:`runtime.envelope.open_payload`: unpacked, not yet
+    validated) for its ``sent`` time, and the opened payload is what is held and handed on, so
+    the receiver's :class:`runtime.inbox.Inbox` does not unpack it again. One that is not a msgpack map
     with a finite numeric ``sent`` is passed through untouched, in the same
     drain, ahead of held payloads (the receiver's validation rejects it); it
     draws no random numbers. Every other offered message draws exactly
@@ -508,9 +494,10 @@ class FaultySubscription:
         heapq.heappush(self._held, (due, self._arrivals, payload, delayed))
         self._arrivals += 1
 
-    def _offer(self, payload: bytes) -> None:
+    def _offer(self, raw: bytes) -> None:
         self.offered += 1
-        sent = _peek_sent(payload)
+        payload = open_payload(raw)  # unpacked once: the receiver's Inbox validates this same map
+        sent = payload.sent
         if sent is None:
             self.unparsed += 1
             self._hold(-math.inf, payload, False)

@@ -1,4 +1,5 @@
 import math
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -114,9 +115,56 @@ def test_fleet_key_signs_and_checks_every_envelope() -> None:
 
 
 def test_fault_injector_still_sees_the_send_time_of_signed_messages() -> None:
-    from runtime.faults import _peek_sent
+    signed = envelope.encode("f", 1, 9, 1, 0.3, np.zeros(SHAPE), sent=0.25, key=KEY)
+    assert envelope.open_payload(signed).sent == 0.25
+    assert envelope.open_payload(envelope.encode("f", 1, 9, 1, 0.3, np.zeros(SHAPE), sent=0.5)).sent == 0.5
+    assert envelope.open_payload(b"\xc1").sent is None
 
-    assert _peek_sent(envelope.encode("f", 1, 9, 1, 0.3, np.zeros(SHAPE), sent=0.25, key=KEY)) == 0.25
+
+def _count_unpacks(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    calls = [0]
+    real = envelope.msgpack.unpackb
+
+    def counting(*args: Any, **kw: Any) -> Any:
+        calls[0] += 1
+        return real(*args, **kw)
+
+    monkeypatch.setattr(envelope.msgpack, "unpackb", counting)
+    return calls
+
+
+@pytest.mark.parametrize("key", [KEY, None], ids=["signed", "unsigned"])
+def test_a_faulted_link_decodes_each_message_once(monkeypatch: pytest.MonkeyPatch, key: bytes | None) -> None:
+    """With faults on, a message is unpacked once (by the fault layer), and the Inbox validates that
+    map: the same verdicts as a message that never met the fault layer."""
+    from runtime.faults import FaultySubscription, parse_network_faults
+    from runtime.transport.memory import MemoryBus
+
+    bus = MemoryBus()
+    faults = parse_network_faults({"loss": 1e-12}, "network", 5)  # on, and (for this seed) dropping nothing
+    assert faults.enabled
+    sub = FaultySubscription(bus.subscribe("k"), faults, sender=1, receiver=0, seed=1, clock=lambda: 100.0)
+    good = [envelope.encode("f", 1, 9, s, 0.1 * s, np.full(SHAPE, s), key=key, tick=s) for s in range(5)]
+    for p in good:
+        bus.publish("k", p)
+    bus.publish("k", b"\xc1 garbage")
+    calls = _count_unpacks(monkeypatch)
+    box = Inbox("f", 5, SHAPE, key=key)
+    delivered = sub.drain()
+    kept = [box.offer(p) for p in delivered]
+    assert calls[0] == len(good) + 1  # one unpack per message, none in the Inbox
+    assert sum(e is not None for e in kept) == len(good)
+    assert box.rejected == ({"auth": 1} if key is not None else {"malformed": 1})
+    # A forged tag or a signed message for an unsigned receiver are still refused, after one unpack.
+    if key is not None:
+        forged = bytearray(good[0])
+        forged[-1] ^= 1
+        assert Inbox("f", 5, SHAPE, key=key).offer(envelope.open_payload(bytes(forged))) is None
+    else:
+        signed = envelope.encode("f", 1, 9, 9, 0.9, np.zeros(SHAPE), key=KEY, tick=9)
+        box2 = Inbox("f", 5, SHAPE)
+        assert box2.offer(envelope.open_payload(signed)) is None
+        assert box2.rejected == {"malformed": 1}
 
 
 def test_fleet_keys_load_from_file_or_environment(tmp_path, monkeypatch) -> None:
