@@ -17,6 +17,7 @@ from collections import Counter, defaultdict, deque
 from collections.abc import Callable, Hashable
 from typing import Generic, TypeVar
 
+from runtime.errors import TransportError
 from runtime.transport.base import Handler
 
 T = TypeVar("T", bound=Hashable)
@@ -157,7 +158,7 @@ class MemoryBus:
 
     def publish(self, key: str, payload: bytes) -> None:
         if self._closed:
-            return
+            raise TransportError(f"publish on {key}: the transport is closed")
         self.published += 1
         for sub in self._net.subs.get(key, ()):
             sub._put(payload)

@@ -296,12 +296,16 @@ class ZenohTransport:
         return self._own(ZenohServer(self.session, key, handler), f"serve {key}")
 
     def query(self, key: str, payload: bytes | None = None, timeout: float = 1.0) -> list[bytes]:
-        """The replies of every server of ``key`` within ``timeout`` [s]; [] on a closed session."""
+        """The replies of every server of ``key`` within ``timeout`` [s]; [] on a closed session.
+
+        Every server is asked and every reply kept (no consolidation: replies on one key are not
+        folded into one, so a reply that does not verify cannot hide one that does)."""
         if self._closed:
             return []
         out: list[bytes] = []
         try:
-            for reply in self.session.get(key, payload=payload, timeout=timeout):
+            for reply in self.session.get(key, payload=payload, timeout=timeout, target=zenoh.QueryTarget.ALL,
+                                          consolidation=zenoh.ConsolidationMode.NONE):
                 if reply.ok is not None:
                     out.append(reply.ok.payload.to_bytes())
         except zenoh.ZError:
