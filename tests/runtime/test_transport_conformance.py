@@ -1,6 +1,6 @@
 """Every transport keeps the same contract (runtime/transport/base.py, docs/transports.md).
 
-The same tests over the in-memory bus and Zenoh clients of a hub, all on
+The same tests over the in-memory bus, Zenoh clients of a hub, and UDP unicast peers, all on
 loopback (no multicast, no scouting, ports the OS picks). Each test gets two transports ``a``
 and ``b`` of one network; every wait is on a condition with a timeout, never a bare sleep.
 """
@@ -17,9 +17,10 @@ from runtime import zenohcfg
 from runtime.errors import TransportError
 from runtime.transport.base import Transport
 from runtime.transport.memory import MemoryBus
+from runtime.transport.udp import UdpTransport
 from runtime.transport.zenoh import Hub, connect
 
-KINDS = ["memory", "zenoh-client"]
+KINDS = ["memory", "zenoh-client", "udp"]
 WAIT_S = 10.0  # generous bounds: a busy machine is slow, never wrong
 
 
@@ -37,9 +38,14 @@ def _make_pair(kind: str, hub: Callable[[], Hub]) -> tuple[Transport, Transport]
     if kind == "memory":
         bus = MemoryBus(depth=256)
         return bus.peer(), bus.peer()
-    endpoint = hub().endpoint
-    return (connect(zenohcfg.client_config([endpoint]), depth=256),
-            connect(zenohcfg.client_config([endpoint]), depth=256))
+    if kind == "zenoh-client":
+        endpoint = hub().endpoint
+        return (connect(zenohcfg.client_config([endpoint]), depth=256),
+                connect(zenohcfg.client_config([endpoint]), depth=256))
+    a = UdpTransport(("127.0.0.1", 0), depth=256)
+    b = UdpTransport(("127.0.0.1", 0), [a.address], depth=256)
+    a.add_peer(b.address)
+    return a, b
 
 
 @pytest.fixture(params=KINDS)
