@@ -170,6 +170,7 @@ class Launcher:
         self._alive_changed = asyncio.Event()  # a liveliness token came or went (set from the transport)
         self._child_exit = asyncio.Event()  # a child process exited (set from its pidfd)
         self._reconnected = asyncio.Event()  # the launcher's transport reaches its hub
+        self._beat = asyncio.Event()  # the supervision loop has just looked at the hub
         self._pidfds: set[int] = set()
         self._connected = True
         self._settle_until = 0.0  # monotonic: liveliness is not judged before (the session is coming back)
@@ -539,6 +540,7 @@ class Launcher:
         n_ticks = int(math.floor(m.duration / m.sample_time + 1e-9)) + 1
         self._t0 = start.t0_unix_ns * 1e-9
         end_wall = self._t0 + (n_ticks - 1) * self._period
+        self._t_last = (n_ticks - 1) * m.sample_time  # mission time of the last tick
         faults = getattr(m, "robot_faults", None)
         self._faults = faults
         self._pending = [f for f in faults.timed() if f.robot in self.local] if faults is not None else []
@@ -565,8 +567,7 @@ class Launcher:
                 await self._wait_any(done, within=None)
                 for task in loops:
                     task.cancel()
-                if self._hub_check is not None:
-                    self._hub_check.cancel()
+                # A hub check still running (it may be replacing the hub) is let finish: the group waits.
         except BaseExceptionGroup as group:  # a loop failed: its own error, not a group of one
             if len(group.exceptions) == 1:
                 raise group.exceptions[0] from None
@@ -632,13 +633,10 @@ class Launcher:
             if connected != self._connected:
                 self._connected = connected
                 self._alive_changed.set()  # judge liveliness again, now or once settled
-            if self._child_exit_unwatched():
-                self._child_exit.set()
+            if not self._pidfds and any(c.proc.poll() is not None and not c.reported for c in self.children.values()):
+                self._child_exit.set()  # without pidfds (not Linux) exits are seen here
+            self._beat.set()
             await asyncio.sleep(0.1)
-
-    def _child_exit_unwatched(self) -> bool:
-        """Without pidfds (not Linux), exits are seen here."""
-        return not self._pidfds and any(c.proc.poll() is not None and not c.reported for c in self.children.values())
 
     async def _children_loop(self, done: asyncio.Event) -> None:
         """Report children that exit; the run ends when no local robot is left, none is due back, and
@@ -659,6 +657,9 @@ class Launcher:
         while True:
             await self._alive_changed.wait()
             self._alive_changed.clear()
+            # Judged after the next look at the hub: tokens that went with the hub are the hub's news.
+            self._beat.clear()
+            await self._beat.wait()
             self._stall_check()
             if not self._connected:
                 continue  # judged again when the hub is back (supervision sets the event)
@@ -669,8 +670,9 @@ class Launcher:
                 continue
             t_now = self._t_now()
             alive_now = set(self.watcher.alive())
-            # After the last tick the robots leave as they should: only earlier is it news.
-            for i in sorted(seen_alive - alive_now) if t_now < m.duration else ():
+            # After their last tick (the last multiple of T in the duration) the robots leave as they
+            # should: only a token gone before that tick was due (within half a period) is news.
+            for i in sorted(seen_alive - alive_now) if t_now < self._t_last - 0.5 * m.sample_time else ():
                 if i in self.expect_gone or (faults is not None and faults.stalled(i, t_now)):
                     self.expect_gone.discard(i)
                     continue  # the mission's own fault, already reported when it was injected

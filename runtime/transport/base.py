@@ -26,6 +26,7 @@ from collections.abc import Callable, Hashable
 from typing import Protocol, TypeVar
 
 T = TypeVar("T", bound=Hashable)
+T_co = TypeVar("T_co", bound=Hashable, covariant=True)
 
 Handler = Callable[[bytes | None], bytes | None]
 """A query server: the query's payload (None if it carried none) -> the reply's payload, or None
@@ -48,18 +49,18 @@ class Closable(Protocol):
     def close(self) -> None: ...
 
 
-class AliveSet(Protocol[T]):
+class AliveSet(Protocol[T_co]):
     """The ids whose liveliness token ``<key_prefix>/<id>`` is alive, kept up to date by the transport."""
 
     key_prefix: str
     changes: int
     """How many times the set changed (a token appeared or vanished)."""
 
-    def alive(self) -> frozenset[T]:
+    def alive(self) -> frozenset[T_co]:
         """The ids alive right now. Never blocks."""
         ...
 
-    def wait_for(self, predicate: Callable[[frozenset[T]], bool], timeout: float) -> bool:
+    def wait_for(self, predicate: Callable[[frozenset[T_co]], bool], timeout: float) -> bool:
         """Block (a thread, not the event loop) until ``predicate(alive set)`` holds; False after ``timeout`` [s]."""
         ...
 

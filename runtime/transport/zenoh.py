@@ -313,12 +313,11 @@ class ZenohTransport:
         return out
 
     def connected(self) -> bool:
-        """Does the session reach a router right now (a peer: any other session)?"""
+        """Does the session reach a router (the hub) right now?"""
         if self._closed:
             return False
         try:
-            info = self.session.info
-            return bool(info.routers_zid()) or bool(info.peers_zid())
+            return bool(self.session.info.routers_zid())
         except Exception:
             return False
 

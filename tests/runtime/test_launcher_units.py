@@ -80,3 +80,63 @@ def test_the_launcher_closes_everything_it_opened_when_its_run_fails(tmp_path) -
         if pid is not None and launcher.hubproc.alive():
             os.kill(pid, signal.SIGKILL)
         rundir.release_run_dir(launcher.run_dir)
+
+
+def test_a_token_gone_mid_run_is_news_and_one_gone_after_the_last_tick_is_not(tmp_path) -> None:  # noqa: ANN001
+    """The launcher judges liveliness on each change (after its next look at the hub): a robot gone
+    mid-run is lost; one that leaves once its last tick is due (the last multiple of T, before the
+    duration when T does not divide it) is not."""
+    import asyncio
+    import math
+    import time
+
+    from runtime.transport.memory import MemoryBus
+
+    launcher = _launcher(tmp_path)
+    T = launcher.mission.sample_time
+    bus = MemoryBus()
+    robots = bus.peer()
+    tokens = {i: robots.declare_alive(f"fleet/f/alive/{i}") for i in (0, 1, 2)}
+    launcher.watcher = bus.watch_alive("fleet/f/alive", int)
+    launcher._faults = None
+    m = launcher.mission
+    launcher._t_last = math.floor(m.duration / T + 1e-9) * T  # as the launcher computes it
+    launcher._period = T
+    clock = [10 * T]
+    launcher._t_now = lambda: clock[0]  # type: ignore[method-assign]
+    said: asyncio.Queue[str] = asyncio.Queue()
+    real_say = launcher.say
+
+    def say(text: str) -> None:
+        real_say(text)
+        said.put_nowait(text)
+
+    launcher.say = say  # type: ignore[method-assign]
+
+    async def supervision() -> None:  # the real one looks at the hub ten times a second
+        while True:
+            launcher._beat.set()
+            await asyncio.sleep(0.01)
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        launcher.watcher.on_change(lambda: loop.call_soon_threadsafe(launcher._alive_changed.set))
+        launcher._last_beat = time.monotonic()
+        tasks = [asyncio.create_task(launcher._liveliness_loop()), asyncio.create_task(supervision())]
+        await asyncio.sleep(0)  # one step of each task: the loop has seen every robot alive
+        try:
+            tokens[1].close()
+            assert "robot 1 is gone" in await asyncio.wait_for(said.get(), 10.0)
+            clock[0] = launcher._t_last - 0.1 * T  # its last tick is due (a timer may fire a little early)
+            tokens[2].close()
+            tokens[1] = robots.declare_alive("fleet/f/alive/1")
+            assert "robot 1 is back" in await asyncio.wait_for(said.get(), 10.0)
+        finally:
+            for t in tasks:
+                t.cancel()
+
+    asyncio.run(main())
+    assert not any("robot 2" in e for e in launcher.events)
+    assert launcher.lost_robots == {}
+    bus.close()
+    robots.close()
