@@ -45,7 +45,9 @@ def test_waiting_for_the_robots_wakes_on_liveliness_not_on_a_timer(tmp_path) -> 
         return await launcher._wait_alive({0, 1, 2}, 30.0, "udp/127.0.0.1:1")
 
     assert asyncio.run(main())
-    assert looks[0] == 4  # before any robot, then once per robot
+    # Before any robot, then at most once per robot (two that come together are seen together);
+    # a wait that polled would look about ten times a second.
+    assert 2 <= looks[0] <= 4
     bus.close()
     robots.close()
 
