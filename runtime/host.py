@@ -31,7 +31,7 @@ from runtime.clock import Clock
 from runtime.faults import FaultyTransport, est_sender
 from runtime.inbox import Inbox, max_age_ticks
 from runtime.keys import est_key, truth_key
-from runtime.transport.base import Subscription, Transport
+from runtime.transport.base import PubSub, Subscription
 from runtime.world import TruthBoard, decode_truth, encode_truth
 
 
@@ -78,7 +78,7 @@ def tick_record(k: int, t: float, lateness: float, host: RobotHost, out: TickOut
 
 
 class RobotHost:
-    def __init__(self, mission: MissionLike, program: RobotProgram, transport: Transport,
+    def __init__(self, mission: MissionLike, program: RobotProgram, transport: PubSub,
                  incarnation: int, truth: TruthBoard | None = None, key: bytes | None = None,
                  run: int = 0) -> None:
         self.mission = mission
@@ -92,7 +92,7 @@ class RobotHost:
             # Faults act where a real network would: on each link into this robot, seeded per link.
             transport = FaultyTransport(transport, faults, receiver=program.robot_id, seed=mission.seed,
                                         clock=lambda: self.now, sender_of=est_sender(mission.fleet))
-        self.transport = transport
+        self.transport: PubSub = transport
         self.faulty = isinstance(transport, FaultyTransport)
         self.incarnation = incarnation
         self.key = est_key(mission.fleet, self.robot_id)
