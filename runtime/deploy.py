@@ -77,10 +77,11 @@ def check_reply(payload: bytes, kind: str, fleet: str, nonce: bytes, key: bytes 
 
 
 class MissionServer:
-    """The launcher's query servers: the mission text and its clock (closed with :meth:`close`)."""
+    """The launcher's query servers: the mission text, its clock and each robot's hello (closed
+    with :meth:`close`)."""
 
     def __init__(self, transport: Transport, fleet: str, mission_yaml: str, key: bytes | None = None,
-                 run: int = 0) -> None:
+                 run: int = 0, robots: int = 0) -> None:
         self.sha256 = hashlib.sha256(mission_yaml.encode()).hexdigest()
         self._yaml = mission_yaml
         self._key = key
@@ -91,8 +92,10 @@ class MissionServer:
         self._servers = [transport.serve(mission_key(fleet), self._on_mission)]
         try:
             self._servers.append(transport.serve(clock_key(fleet), self._on_clock))
-            # Every robot's hello: the router's access control lets only robot i ask hello/i.
-            self._servers.append(transport.serve(hello_key(fleet, "*"), self._on_hello))
+            # Each robot's hello (robots 0 .. robots-1): the router's access control lets only
+            # robot i ask hello/i.
+            for i in range(robots):
+                self._servers.append(transport.serve(hello_key(fleet, i), self._on_hello))
         except BaseException:
             self.close()
             raise

@@ -273,7 +273,8 @@ class Launcher:
         stack.push_async_callback(asyncio.to_thread, hub.close)
         self.hub = hub
         self.timing["hub_ready_s"] = time.monotonic() - self._t_launch
-        server = MissionServer(hub, m.fleet, mission_file.read_text(), self.cfg.fleet_key, run=self.run_id)
+        server = MissionServer(hub, m.fleet, mission_file.read_text(), self.cfg.fleet_key, run=self.run_id,
+                               robots=m.n_robots)
         stack.callback(server.close)
         hub.declare_alive(keys.launcher_key(m.fleet))  # robots follow it; closed with the transport
         loop = asyncio.get_running_loop()

@@ -87,6 +87,10 @@ class PubSub(Protocol):
         """Start buffering payloads published on ``key`` (an exact key, no wildcards)."""
         ...
 
+    def close(self) -> object:
+        """Release everything. Idempotent, never raises."""
+        ...
+
 
 class Transport(PubSub, Protocol):
 

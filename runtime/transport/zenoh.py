@@ -623,8 +623,8 @@ class ZenohServer:
             with query:  # finalises the query as soon as it is answered
                 p = query.payload
                 reply = self._handler(None if p is None else p.to_bytes())
-                if reply is not None:  # on the key asked (this server's key may be a wildcard)
-                    query.reply(query.key_expr, reply)
+                if reply is not None:
+                    query.reply(self.key, reply)
         except Exception:  # a failing handler or a querier that went away: nothing to answer
             pass
 
