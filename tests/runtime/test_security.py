@@ -767,13 +767,13 @@ def launcher_serving(hub: Hub, certs) -> Iterator[None]:
     """A launcher's session (its own certificate) answering ctl/mission, ctl/clock and ctl/hello/*."""
     from runtime import deploy
 
-    launcher = client_session(hub, mtls_spec(certs, "launcher"))
-    server = deploy.MissionServer(launcher, FLEET, "name: x\n", run=7)
+    launcher = ZenohTransport(client_session(hub, mtls_spec(certs, "launcher")))
+    server = deploy.MissionServer(launcher, FLEET, "name: x\n", run=7, robots=ROBOTS)
     try:
         yield
     finally:
         server.close()
-        close_session(launcher)
+        launcher.close()
 
 
 @net
@@ -782,7 +782,7 @@ def test_only_the_robots_own_identity_gets_its_hello_answered(acl_mtls_hub: Hub,
 
     for hub, acl in ((acl_mtls_hub, True), (mtls_hub, False)):
         with launcher_serving(hub, certs):
-            r1 = client_session(hub, mtls_spec(certs, "robot-1"))
+            r1 = ZenohTransport(client_session(hub, mtls_spec(certs, "robot-1")))
             try:
                 # The router is reachable and the launcher answers every identity's clock query ...
                 assert holds_within(lambda s=r1: deploy.measure_clock_offset(s, FLEET, rounds=1) is not None, 5.0)
@@ -790,7 +790,7 @@ def test_only_the_robots_own_identity_gets_its_hello_answered(acl_mtls_hub: Hub,
                 # ... but robot 1's certificate gets robot 0's hello answered only without the ACL.
                 assert deploy.identity_allowed(r1, FLEET, 0, timeout=0.5, rounds=2) is not acl
             finally:
-                close_session(r1)
+                r1.close()
 
 
 @net
