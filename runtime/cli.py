@@ -44,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--speed", type=float, default=1.0,
                    help="mission seconds per wall second (the tick period becomes T/X)")
     r.add_argument("--only", type=_ids, help="comma-separated robot ids to start here; the others are expected from other hosts")
-    r.add_argument("--listen", default="udp/127.0.0.1:0", help="hub endpoint (default: a free loopback UDP port)")
+    r.add_argument("--listen", default="tcp/127.0.0.1:0", help="hub endpoint (default: a free loopback TCP port)")
     r.add_argument("--router", help="use this existing Zenoh router (e.g. started with fleet router) instead of a hub")
     r.add_argument("--zenoh-config", type=Path,
                    help="with --router: the launcher's session from this JSON5 file (e.g. a peer of a mesh)")

@@ -45,6 +45,34 @@ def parent_death_signal(sig: int = signal.SIGTERM) -> bool:
         return False
 
 
+HUB_NICE = -15
+"""The scheduling priority the hub asks for (see :func:`raise_priority`)."""
+
+
+def raise_priority(nice: int = HUB_NICE) -> int | None:
+    """Ask the kernel to run this process ahead of the robots; the niceness obtained, or None.
+
+    The hub forwards for every robot, yet with the kernel's autogroup scheduling (on by default
+    on desktop and server Linux) each session, this hub's as much as each robot's, gets one equal
+    share of a saturated CPU: at 200 robots on 2 cores that is 1/201 of the machine, and a hub
+    starved for longer than the sessions' lease drops them (docs/benchmarks.md, "200 robots").
+    The weight is set on the autogroup when there is one (``/proc/self/autogroup``), else on the
+    process. Lowering the niceness needs CAP_SYS_NICE (or an RLIMIT_NICE that allows it); without
+    it the hub runs at the priority it has, and says so in its log.
+    """
+    try:
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(nice))
+        return nice
+    except OSError:
+        pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+        return nice
+    except (OSError, AttributeError):
+        return None
+
+
 def hub_config(spec: dict[str, Any]) -> tuple[Any, Any]:
     """(router config, the launcher's SecuritySpec for the self-check or None) from the launcher's spec."""
     from runtime import zenohcfg
@@ -76,6 +104,9 @@ def main(argv: list[str]) -> int:
     from runtime.security import apply_client_security
     from runtime.transport.zenoh import Hub
 
+    if raise_priority(int(spec.get("nice", HUB_NICE))) is None:
+        print(f"hub: could not raise its priority (nice {HUB_NICE}): it shares the CPU equally with each "
+              "robot; on a saturated machine a large fleet may starve it", file=sys.stderr, flush=True)
     config, checker = hub_config(spec)
     # The port may still be held for a moment by a hub this one replaces.
     deadline = time.monotonic() + float(spec.get("bind_timeout", 5.0))

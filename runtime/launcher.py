@@ -1,7 +1,7 @@
 """``fleet run``: one OS process per robot over Zenoh, supervised.
 
 The launcher validates the mission, opens the hub (a Zenoh router on a loopback
-UDP port the OS picks), spawns one ``fleet agent`` per robot (or only the ids of
+TCP port the OS picks), spawns one ``fleet agent`` per robot (or only the ids of
 ``--only``; the others are expected from other hosts), waits until every
 expected robot is alive (Zenoh liveliness), publishes the start time (and
 repeats it, so a late or restarted agent can join), shows progress, and at the
@@ -46,7 +46,7 @@ class RunConfig:
     out: Path | None = None
     speed: float = 1.0
     only: tuple[int, ...] | None = None
-    listen: str = "udp/127.0.0.1:0"
+    listen: str = "tcp/127.0.0.1:0"  # = zenohcfg.LOCAL_HUB_LISTEN (scale: not UDP, docs/benchmarks.md)
     alive_timeout: float | None = None
     start_lead: float = 0.5
     progress: bool | None = None

@@ -23,6 +23,17 @@ import zenoh
 
 from runtime.errors import MissionError
 
+LOCAL_HUB_LISTEN = "tcp/127.0.0.1:0"
+"""Where ``fleet run`` opens its own hub by default: TCP on loopback, a port the OS picks.
+
+Not UDP: Zenoh 1.10's UDP listener reads every client's datagrams on one task and hands each
+to its link through a one-slot mailbox, waiting until the link has taken the previous one.
+Once the hub has dropped a session (its lease ran out: the hub was stopped, or starved of
+CPU on a saturated machine) while that client still sends, the wait never ends and the hub
+reads nothing from anyone again: its socket fills and the kernel drops the rest. Over TCP
+every client has its own connection, its own reader and flow control; a hub that was stalled
+serves its clients again within a second (docs/benchmarks.md, "200 robots")."""
+
 DEFAULT_CONNECT_TIMEOUT_MS = 5000
 """How long a client keeps retrying to reach the hub when opened before it (a start-up race)."""
 

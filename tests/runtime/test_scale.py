@@ -1,0 +1,120 @@
+"""What large fleets on one machine need from the hub (docs/benchmarks.md, "200 robots").
+
+At 200 robots on two cores the hub was starved of CPU at the start of the mission for longer
+than its sessions' lease; over UDP Zenoh 1.10's listener then waits forever on a session it
+dropped and reads nothing from anyone again. These tests pin the two remedies by their
+mechanism, with a few clients instead of 200: a hub stalled past the lease serves again, and
+the hub asks to be scheduled ahead of the robots.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import threading
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from runtime import zenohcfg
+from runtime.hubproc import HUB_LEASE_MS, HUB_NICE, HubProcess
+from runtime.launcher import RunConfig
+from runtime.transport.zenoh import close_session, open_session
+from tests.runtime.fleetproc import holds_within
+
+pytestmark = pytest.mark.processes
+
+
+def _routers(session: zenoh.Session) -> int:
+    try:
+        return len(session.info.routers_zid())
+    except zenoh.ZError:
+        return 0
+
+
+def test_fleet_run_opens_its_hub_on_loopback_tcp() -> None:
+    default = {f.name: f.default for f in dataclasses.fields(RunConfig)}["listen"]
+    assert default == zenohcfg.LOCAL_HUB_LISTEN
+    assert zenohcfg.LOCAL_HUB_LISTEN.startswith("tcp/127.0.0.1:")
+    from runtime.cli import _parser
+
+    args = _parser().parse_args(["run", "m.yaml"])
+    assert args.listen == zenohcfg.LOCAL_HUB_LISTEN
+
+
+def test_a_hub_stalled_past_its_lease_serves_its_clients_again(tmp_path: Path) -> None:
+    """SIGSTOP of the hub until both clients' sessions have dropped it (their lease ran out), then
+    SIGCONT: messages from one client to the other flow again. Over UDP (Zenoh 1.10) nothing
+    flows again: the hub's listener waits forever on a session it dropped meanwhile."""
+    hub = HubProcess({"listen": [zenohcfg.LOCAL_HUB_LISTEN], "lease_ms": HUB_LEASE_MS}, tmp_path / "hub.log")
+    hub.start()
+    sessions: list[zenoh.Session] = []
+    stop_pub = threading.Event()
+    try:
+        for _ in range(2):
+            sessions.append(open_session(zenohcfg.client_config([hub.endpoint], lease_ms=HUB_LEASE_MS,
+                                                                  timeout_ms=10000), timeout=15.0))
+        a, b = sessions
+        got = threading.Event()
+        count = [0]
+
+        def on_sample(_s: zenoh.Sample) -> None:
+            count[0] += 1
+            got.set()
+
+        sub = b.declare_subscriber("scale/test/k", zenoh.handlers.Callback(on_sample, indirect=False))
+        pub = a.declare_publisher("scale/test/k")
+
+        def publish() -> None:
+            while not stop_pub.is_set():
+                try:
+                    pub.put(b"x" * 64)
+                except zenoh.ZError:
+                    pass
+                stop_pub.wait(0.02)
+
+        threading.Thread(target=publish, daemon=True).start()
+        assert got.wait(20.0), "no message through the hub before the stall"
+        assert hub.pid is not None
+        os.kill(hub.pid, signal.SIGSTOP)
+        try:
+            # Both clients notice the silent hub only once its lease is over: the stall is past it.
+            assert holds_within(lambda: _routers(a) == 0 and _routers(b) == 0, 30.0, poll=0.05), \
+                "the clients never noticed the stopped hub"
+            got.clear()
+        finally:
+            os.kill(hub.pid, signal.SIGCONT)
+        assert got.wait(30.0), "no message through the hub within 30 s after it resumed"
+        before = count[0]
+        assert holds_within(lambda: count[0] >= before + 20, 30.0, poll=0.05), "the flow did not keep up"
+        sub.undeclare()
+    finally:
+        stop_pub.set()
+        for s in sessions:
+            close_session(s)
+        hub.close()
+        hub.kill()
+
+
+def test_the_hub_asks_to_run_ahead_of_the_robots(tmp_path: Path) -> None:
+    log = tmp_path / "hub.log"
+    hub = HubProcess({"listen": [zenohcfg.LOCAL_HUB_LISTEN], "lease_ms": HUB_LEASE_MS}, log)
+    hub.start()
+    try:
+        assert hub.pid is not None
+        if "could not raise its priority" in log.read_text():
+            pytest.skip("this user may not lower a niceness (no CAP_SYS_NICE): the hub says so in its log")
+        try:
+            group = Path(f"/proc/{hub.pid}/autogroup").read_text()
+        except OSError:
+            group = ""
+        if group:  # autogroup scheduling: the weight is the group's
+            assert group.split()[-1] == str(HUB_NICE), group
+            assert Path("/proc/self/autogroup").read_text().split()[-1] != str(HUB_NICE)
+        else:
+            assert os.getpriority(os.PRIO_PROCESS, hub.pid) == HUB_NICE
+    finally:
+        hub.close()
+        hub.kill()
