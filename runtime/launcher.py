@@ -399,7 +399,10 @@ class Launcher:
         return args
 
     def _child_env(self) -> dict[str, str]:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", LAUNCHER_PID_ENV: str(os.getpid())}
+        # scale: the robots' Zenoh runtime (docs/benchmarks.md, "CPU per robot tick")
+        from runtime.zenohcfg import agent_env
+
+        env = agent_env({**os.environ, "PYTHONUNBUFFERED": "1", LAUNCHER_PID_ENV: str(os.getpid())})
         if self.cfg.fleet_key is None:
             env.pop(auth.ENV_VAR, None)  # an unsigned fleet: children must not sign either
         return env

@@ -34,6 +34,33 @@ reads nothing from anyone again: its socket fills and the kernel drops the rest.
 every client has its own connection, its own reader and flow control; a hub that was stalled
 serves its clients again within a second (docs/benchmarks.md, "200 robots")."""
 
+AGENT_ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), acc: (handover: app), "
+                       "tx: (handover: app), net: (handover: app))")
+"""Zenoh's runtime for the robots ``fleet run`` starts (``ZENOH_RUNTIME``, read once when the process
+opens its first session): every pool handed over to one worker thread, instead of Zenoh's eight
+threads a session. A robot sends two messages a period and receives a few; one thread does it
+with less CPU and fewer context switches (docs/benchmarks.md, "CPU per robot tick")."""
+
+AGENT_RUNTIME_ENV = "FLEET_AGENT_ZENOH_RUNTIME"
+"""Set to ``zenoh-default`` for Zenoh's own pools in the robots, or to a ``ZENOH_RUNTIME`` value."""
+
+
+def agent_env(env: Mapping[str, str]) -> dict[str, str]:
+    """The environment of a robot process started by ``fleet run``: ``env`` with ``ZENOH_RUNTIME``.
+
+    A ``ZENOH_RUNTIME`` the user set is kept; else ``$FLEET_AGENT_ZENOH_RUNTIME`` (``zenoh-default``:
+    none) or :data:`AGENT_ZENOH_RUNTIME`. Only for the robots: the hub and the launcher keep
+    Zenoh's defaults (the hub forwards for everyone).
+    """
+    out = dict(env)
+    if "ZENOH_RUNTIME" in out:
+        return out
+    choice = out.get(AGENT_RUNTIME_ENV, AGENT_ZENOH_RUNTIME).strip()
+    if choice and choice != "zenoh-default":
+        out["ZENOH_RUNTIME"] = choice  # an empty ZENOH_RUNTIME makes Zenoh panic: leave it unset
+    return out
+
+
 DEFAULT_CONNECT_TIMEOUT_MS = 5000
 """How long a client keeps retrying to reach the hub when opened before it (a start-up race)."""
 

@@ -9,11 +9,17 @@ Printed as a Markdown table:
 - tick lateness p50 / p99 / max over every tick of every robot [ms]
 - deadline misses (ticks run more than one period late)
 - delivery ratio (min over links) and ticks where an in-neighbour estimate was missing
-- CPU: the whole fleet in % of the machine (2 cores = 100 %), and per robot process in % of a core
-- resident memory per robot process (mean) and of the launcher with its hub [MB]
+- CPU per robot tick [ms]: utime + stime of every robot process (all of its threads, Python's
+  and Zenoh's; /proc/<pid>/stat), from the mission's start to its end, over the ticks run; the
+  hub's and the launcher's CPU over the same window, apart; and the whole machine's busy share
+  then (/proc/stat), with the load average at the start
+- with ``--baseline``: the same for N bare zenoh-python clients (tools/bench_bare.py) doing
+  only the robots' publish and subscriptions at the same rate, through a hub of the same kind,
+  right after each fleet run
+- resident memory per robot process (mean of the maxima) and of the launcher and of the hub [MB]
 - time from launch to start (hub up, every robot alive, start lead) [s]
 
-    python tools/bench_run.py --sizes 5 20 50 100 --speeds 1 10 --duration 60
+    python tools/bench_run.py --sizes 5 20 50 100 --speeds 1 10 --duration 60 --baseline
 """
 
 from __future__ import annotations
@@ -51,7 +57,7 @@ def mission(n: int, duration: float, topology: str) -> dict:
 
 
 def proc_sample(pid: int) -> tuple[float, float] | None:
-    """(cpu seconds, rss MB) of a process, or None if it is gone."""
+    """(cpu seconds of every thread, rss MB) of a process, or None if it is gone."""
     try:
         with open(f"/proc/{pid}/stat") as f:
             fields = f.read().rsplit(")", 1)[1].split()
@@ -62,44 +68,75 @@ def proc_sample(pid: int) -> tuple[float, float] | None:
     return (int(fields[11]) + int(fields[12])) / CLK, rss_pages * PAGE / 2**20
 
 
-def run_one(n: int, speed: float, duration: float, topology: str, workdir: Path, stagger: float) -> dict:
+def machine_busy() -> tuple[float, float]:
+    """(busy, total) jiffies of the whole machine so far (/proc/stat)."""
+    f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle = f[3] + f[4]
+    return float(sum(f[:8]) - idle), float(sum(f[:8]))
+
+
+class Sampler:
+    """Every process's (time, cpu s, rss MB) series, sampled every ``every`` [s]."""
+
+    def __init__(self) -> None:
+        self.series: dict[int, list[tuple[float, float, float]]] = {}
+        self.machine: list[tuple[float, float, float]] = []
+
+    def sample(self, pids: list[int]) -> None:
+        now = time.time()
+        for pid in pids:
+            got = proc_sample(pid)
+            if got is not None:
+                self.series.setdefault(pid, []).append((now, *got))
+        self.machine.append((now, *machine_busy()))
+
+    def cpu(self, pid: int, t_a: float, t_b: float) -> float | None:
+        """CPU seconds of ``pid`` between its last sample at or before ``t_a`` (or its first) and its
+        last sample at or before ``t_b``: a process that exited at the end counts to its last sample."""
+        ser = self.series.get(pid)
+        if not ser:
+            return None
+        before = [x for x in ser if x[0] <= t_a] or ser[:1]
+        upto = [x for x in ser if x[0] <= t_b] or ser[:1]
+        return upto[-1][1] - before[-1][1]
+
+    def rss_max(self, pid: int) -> float:
+        return max((x[2] for x in self.series.get(pid, [])), default=float("nan"))
+
+    def busy(self, t_a: float, t_b: float) -> float:
+        inside = [x for x in self.machine if t_a <= x[0] <= t_b]
+        if len(inside) < 2:
+            return float("nan")
+        (_, b0, a0), (_, b1, a1) = inside[0], inside[-1]
+        return 100.0 * (b1 - b0) / max(1.0, a1 - a0)
+
+
+def _read_pids(out: Path) -> dict:
+    try:
+        return json.loads((out / "pids.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def run_one(n: int, speed: float, duration: float, topology: str, workdir: Path, stagger: float,
+            extra: Sequence[str] = ()) -> dict:
     mpath = workdir / f"bench{n}-{speed:g}.yaml"
     mpath.write_text(yaml.safe_dump(mission(n, duration, topology)))
-    out = workdir / f"run{n}-{speed:g}"
+    out = workdir / f"run{n}-{speed:g}-{time.monotonic_ns()}"
     t_launch = time.monotonic()
+    load_at_launch = os.getloadavg()[0]
     proc = subprocess.Popen([sys.executable, "-m", "runtime", "run", str(mpath), "--speed", str(speed),
-                             "--out", str(out), "--no-progress", "--stagger", str(stagger)], cwd=ROOT,
+                             "--out", str(out), "--no-progress", "--stagger", str(stagger), *extra], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    pids: dict[int, int] = {}
-    first: dict[int, tuple[float, float]] = {}
-    last: dict[int, tuple[float, float]] = {}
-    rss: dict[int, list[float]] = {}
-    launcher_rss: list[float] = []
-    t_first = t_last = None
+    sampler = Sampler()
+    robots: dict[int, int] = {}
+    hub_pid = None
     try:
         while proc.poll() is None:
-            if not pids and (out / "pids.json").is_file():
-                try:
-                    pids = {int(k): v for k, v in json.loads((out / "pids.json").read_text())["robots"].items()}
-                except (ValueError, KeyError):
-                    pids = {}
-            summary_started = (out / "robots").is_dir() and any((out / "robots").glob("*.mcap"))
-            if pids and summary_started:
-                now = time.monotonic()
-                for i, pid in pids.items():
-                    s = proc_sample(pid)
-                    if s is None:
-                        continue
-                    first.setdefault(i, s)
-                    last[i] = s
-                    rss.setdefault(i, []).append(s[1])
-                ls = proc_sample(proc.pid)
-                if ls:
-                    launcher_rss.append(ls[1])
-                    first.setdefault(-1, ls)
-                    last[-1] = ls
-                t_first = t_first or now
-                t_last = now
+            info = _read_pids(out)
+            robots.update({int(k): v for k, v in info.get("robots", {}).items()})  # every wave, as written
+            hub_pid = info.get("hub_pid") or hub_pid
+            sampler.sample([proc.pid, *robots.values(), *([hub_pid] if hub_pid else [])])
             time.sleep(0.5)
         err = proc.stderr.read() if proc.stderr else ""
     finally:
@@ -107,28 +144,95 @@ def run_one(n: int, speed: float, duration: float, topology: str, workdir: Path,
             proc.kill()
             proc.wait()
     summary = json.loads((out / "summary.json").read_text())
-    span = (t_last - t_first) if t_first and t_last and t_last > t_first else float("nan")
-    cpu_robot = [100 * (last[i][0] - first[i][0]) / span for i in pids if i in last]
-    cpu_launcher = 100 * (last[-1][0] - first[-1][0]) / span if -1 in last else float("nan")
+    timing = summary.get("timing", {})
+    t0 = timing.get("start_unix_ns", 0) * 1e-9
+    t_end = t0 + duration / speed
+    robots_data = summary.get("robots", {})
+    ticks = sum(r.get("ticks", 0) for r in robots_data.values())
+    cpu_robots = [c for pid in robots.values() if (c := sampler.cpu(pid, t0, t_end + 1.0)) is not None]
     fl = summary.get("fleet", {})
     lat = fl.get("lateness_ms") or {}
-    robots = summary.get("robots", {})
+    missing = [r.get("ticks_with_missing_neighbour") for r in robots_data.values()]
+    fresh = None if None in missing else ticks - sum(missing)
     return {
-        "n": n, "speed": speed, "stagger": stagger, "exit": proc.returncode, "err": err.strip().splitlines()[-3:] if proc.returncode else [],
+        "n": n, "speed": speed, "stagger": stagger, "exit": proc.returncode,
+        "err": err.strip().splitlines()[-3:] if proc.returncode else [],
         "p50": lat.get("p50"), "p99": lat.get("p99"), "max": lat.get("max"),
-        "misses": sum(r.get("deadline_misses", 0) for r in robots.values()),
+        "misses": sum(r.get("deadline_misses", 0) for r in robots_data.values()),
         "delivery_min": fl.get("delivery_ratio_min"),
         "usable_min": fl.get("usable_ratio_min"),
-        "missing_ticks": sum(r.get("ticks_with_missing_neighbour", 0) for r in robots.values()),
-        "ticks": sum(r.get("ticks", 0) for r in robots.values()),
-        "cpu_fleet": (sum(cpu_robot) + cpu_launcher) / os.cpu_count(),
-        "cpu_robot": sum(cpu_robot) / max(1, len(cpu_robot)),
-        "cpu_launcher": cpu_launcher,
-        "rss_robot": sum(max(v) for v in rss.values()) / max(1, len(rss)),
-        "rss_launcher": max(launcher_rss) if launcher_rss else float("nan"),
-        "launch_to_start": summary.get("timing", {}).get("launch_to_start_s"),
+        "missing_ticks": None if fresh is None else sum(missing),
+        "ticks": ticks,
+        # tick 0 of every robot has no neighbour estimate yet: the ratio is over ticks k >= 1
+        "fresh_ratio": fresh / (ticks - len(robots_data))
+        if fresh is not None and ticks > len(robots_data) else None,
+        "cpu_ms_per_tick": 1e3 * sum(cpu_robots) / ticks if ticks and cpu_robots else None,
+        "cpu_robots_measured": len(cpu_robots),
+        "cpu_hub_pct": 100 * (sampler.cpu(hub_pid, t0, t_end) or 0) / (duration / speed) if hub_pid else None,
+        "cpu_launcher_pct": 100 * (sampler.cpu(proc.pid, t0, t_end) or 0) / (duration / speed),
+        "machine_busy_pct": sampler.busy(t0, t_end),
+        "load_at_launch": load_at_launch,
+        "rss_robot": sum(sampler.rss_max(p) for p in robots.values()) / max(1, len(robots)),
+        "rss_launcher": sampler.rss_max(proc.pid),
+        "rss_hub": sampler.rss_max(hub_pid) if hub_pid else float("nan"),
+        "launch_to_start": timing.get("launch_to_start_s"),
         "wall": time.monotonic() - t_launch,
     }
+
+
+def run_bare(n: int, speed: float, duration: float, workdir: Path, stagger: float, payload: int,
+             listen: str = "tcp/127.0.0.1:0") -> dict:
+    """N bare clients (tools/bench_bare.py) through a hub process like fleet run's."""
+    from runtime.hubproc import HUB_LEASE_MS, HubProcess
+    from runtime.zenohcfg import agent_env  # the same Zenoh runtime as the robots
+
+    period = 0.3 / speed
+    ticks = int(duration / 0.3) + 1
+    hub = HubProcess({"listen": [listen], "lease_ms": HUB_LEASE_MS}, workdir / f"bare-hub-{n}.log")
+    hub.start()
+    kids: list[subprocess.Popen[str]] = []
+    sampler = Sampler()
+    try:
+        for i in range(n):
+            kids.append(subprocess.Popen(
+                [sys.executable, str(ROOT / "tools" / "bench_bare.py"), hub.endpoint, f"bare{n}", str(i), str(n),
+                 repr(period), repr(stagger), str(ticks), str(payload)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=agent_env(os.environ)))
+        for k in kids:
+            if k.stdout is None or k.stdout.readline().strip() != "ready":
+                raise RuntimeError("a bare client did not start")
+        t0 = time.time() + 1.0
+        for k in kids:
+            assert k.stdin is not None
+            k.stdin.write(f"{t0!r}\n")
+            k.stdin.flush()
+        pids = [k.pid for k in kids]
+        while any(k.poll() is None for k in kids):
+            sampler.sample([*pids, hub.pid or 0])
+            time.sleep(0.5)
+    finally:
+        for k in kids:
+            if k.poll() is None:
+                k.kill()
+            k.wait()
+        hub_pid = hub.pid
+        hub.close()
+    t_end = t0 + ticks * period
+    cpu = [c for p in pids if (c := sampler.cpu(p, t0, t_end + 1.0)) is not None]
+    return {"n": n, "speed": speed, "cpu_ms_per_tick": 1e3 * sum(cpu) / (ticks * n) if cpu else None,
+            "cpu_hub_pct": 100 * (sampler.cpu(hub_pid or 0, t0, t_end) or 0) / (ticks * period),
+            "machine_busy_pct": sampler.busy(t0, t_end), "rss": sum(sampler.rss_max(p) for p in pids) / n}
+
+
+def payload_bytes(n: int, duration: float, topology: str, workdir: Path) -> int:
+    import numpy as np
+
+    from runtime import envelope, missionfile
+
+    mpath = workdir / f"payload{n}.yaml"
+    mpath.write_text(yaml.safe_dump(mission(n, duration, topology)))
+    _app, m = missionfile.load(mpath)
+    return len(envelope.encode(m.fleet, 0, 1, 1, 0.3, np.zeros(m.payload_shape), tick=1, run=1))
 
 
 def fmt(v: float | None, spec: str) -> str:
@@ -143,26 +247,50 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--topology", default="bidirectional_line")
     ap.add_argument("--staggers", type=float, nargs="+", default=[0.5],
                     help="wake-up spread as a fraction of the period (fleet run --stagger)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each case")
+    ap.add_argument("--baseline", action="store_true",
+                    help="after each fleet run, the same for N bare zenoh-python clients (tools/bench_bare.py)")
+    ap.add_argument("--agent-runtime", nargs="+", default=["fleet"],
+                    help="the robots' Zenoh runtime, one run set per value: 'fleet' (fleet run's choice, "
+                    "zenohcfg.AGENT_ZENOH_RUNTIME), 'zenoh-default' (Zenoh's own pools) or a ZENOH_RUNTIME value")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = ap.parse_args(argv)
     rows = []
-    print("| N | speed | period | stagger | lateness p50 / p99 / max ms | misses | delivery min | usable min | ticks missing a neighbour "
-          "| CPU fleet % | CPU per robot % core | RSS per robot MB | launcher+hub RSS MB | launch to start s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| N | speed | period | lateness p50 / p99 / max ms | misses | delivery min | usable min | fresh ratio "
+          "| CPU ms per robot tick | bare client ms per tick | hub % core | launcher % core | machine busy % "
+          "| load at launch | RSS per robot MB | launcher / hub RSS MB | launch to start s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as d:
+        from runtime.zenohcfg import AGENT_RUNTIME_ENV
+
         for speed in args.speeds:
             for stagger in args.staggers:
                 for n in args.sizes:
-                    r = run_one(n, speed, args.duration, args.topology, Path(d), stagger)
-                    rows.append(r)
-                    print(f"| {n} | {speed:g}x | {300 / speed:.0f} ms | {stagger:g} | {fmt(r['p50'], '.2f')} / "
-                          f"{fmt(r['p99'], '.2f')} / {fmt(r['max'], '.1f')} | {r['misses']} | "
-                          f"{fmt(r['delivery_min'], '.4f')} | {fmt(r['usable_min'], '.4f')} | "
-                          f"{r['missing_ticks']} of {r['ticks']} | "
-                          f"{r['cpu_fleet']:.0f} | {r['cpu_robot']:.1f} | {r['rss_robot']:.0f} | "
-                          f"{r['rss_launcher']:.0f} | {fmt(r['launch_to_start'], '.1f')} |", flush=True)
-                    if r["exit"]:
-                        print(f"  (exit {r['exit']}: {' / '.join(r['err'])})", flush=True)
+                    for _ in range(args.repeat):
+                      for rt in args.agent_runtime:
+                        if rt == "fleet":
+                            os.environ.pop(AGENT_RUNTIME_ENV, None)
+                        else:
+                            os.environ[AGENT_RUNTIME_ENV] = rt
+                        r = run_one(n, speed, args.duration, args.topology, Path(d), stagger)
+                        r["agent_runtime"] = rt
+                        if args.baseline:
+                            r["bare"] = run_bare(n, speed, args.duration, Path(d), stagger,
+                                                 payload_bytes(n, args.duration, args.topology, Path(d)))
+                        rows.append(r)
+                        bare = (r.get("bare") or {}).get("cpu_ms_per_tick")
+                        tag = "" if rt == "fleet" else f" ({rt[:14]})"
+                        print(f"| {n}{tag} | {speed:g}x | {300 / speed:.0f} ms | {fmt(r['p50'], '.2f')} / "
+                              f"{fmt(r['p99'], '.2f')} / {fmt(r['max'], '.1f')} | {r['misses']} | "
+                              f"{fmt(r['delivery_min'], '.4f')} | {fmt(r['usable_min'], '.4f')} | "
+                              f"{fmt(r['fresh_ratio'], '.4f')} | {fmt(r['cpu_ms_per_tick'], '.3f')} | "
+                              f"{fmt(bare, '.3f')} | {fmt(r['cpu_hub_pct'], '.1f')} | "
+                              f"{fmt(r['cpu_launcher_pct'], '.1f')} | {fmt(r['machine_busy_pct'], '.0f')} | "
+                              f"{r['load_at_launch']:.1f} | {r['rss_robot']:.0f} | "
+                              f"{r['rss_launcher']:.0f} / {r['rss_hub']:.0f} | {fmt(r['launch_to_start'], '.1f')} |",
+                              flush=True)
+                        if r["exit"]:
+                            print(f"  (exit {r['exit']}: {' / '.join(r['err'])})", flush=True)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0
