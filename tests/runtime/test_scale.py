@@ -118,3 +118,51 @@ def test_the_hub_asks_to_run_ahead_of_the_robots(tmp_path: Path) -> None:
     finally:
         hub.close()
         hub.kill()
+
+
+def test_robots_get_one_zenoh_thread_pool_and_a_users_choice_is_kept() -> None:
+    base = {"PATH": os.environ.get("PATH", "")}
+    assert zenohcfg.agent_env(base)["ZENOH_RUNTIME"] == zenohcfg.AGENT_ZENOH_RUNTIME
+    assert zenohcfg.agent_env({**base, "ZENOH_RUNTIME": "(app: (worker_threads: 3))"})["ZENOH_RUNTIME"] \
+        == "(app: (worker_threads: 3))"
+    assert "ZENOH_RUNTIME" not in zenohcfg.agent_env({**base, zenohcfg.AGENT_RUNTIME_ENV: "zenoh-default"})
+    assert "ZENOH_RUNTIME" not in os.environ or zenohcfg.agent_env(os.environ)["ZENOH_RUNTIME"] \
+        == os.environ["ZENOH_RUNTIME"]
+
+
+def test_the_robots_zenoh_runtime_takes_fewer_threads_and_still_carries_messages(tmp_path: Path) -> None:
+    """A client process with the robots' environment: fewer threads than with Zenoh's pools, and
+    a message it publishes comes back to it through the hub."""
+    import subprocess
+    import sys
+
+    hub = HubProcess({"listen": [zenohcfg.LOCAL_HUB_LISTEN], "lease_ms": HUB_LEASE_MS}, tmp_path / "hub.log")
+    hub.start()
+    code = (
+        "import os, sys, threading, zenoh\n"
+        "from runtime import zenohcfg\n"
+        "from runtime.transport.zenoh import open_session, close_session\n"
+        "s = open_session(zenohcfg.client_config([sys.argv[1]], timeout_ms=10000), timeout=15.0)\n"
+        "got = threading.Event()\n"
+        "sub = s.declare_subscriber('scale/rt', zenoh.handlers.Callback(lambda _x: got.set(), indirect=False))\n"
+        "pub = s.declare_publisher('scale/rt')\n"
+        "while not got.is_set():\n"
+        "    pub.put(b'x')\n"
+        "    if got.wait(0.05): break\n"
+        "print(len(os.listdir('/proc/self/task')), flush=True)\n"
+        "close_session(s)\n"
+    )
+    root = Path(__file__).resolve().parents[2]
+    try:
+        threads = {}
+        for name, env in (("fleet", zenohcfg.agent_env({k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"})),
+                          ("zenoh", {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"})):
+            env.pop(zenohcfg.AGENT_RUNTIME_ENV, None)
+            out = subprocess.run([sys.executable, "-c", code, hub.endpoint], env=env, cwd=root,
+                                 capture_output=True, text=True, timeout=60)
+            assert out.returncode == 0, out.stderr[-2000:]
+            threads[name] = int(out.stdout.split()[0])
+        assert threads["fleet"] < threads["zenoh"], threads
+    finally:
+        hub.close()
+        hub.kill()
