@@ -36,26 +36,29 @@ serves its clients again within a second (docs/benchmarks.md, "200 robots")."""
 
 AGENT_ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), acc: (handover: app), "
                        "tx: (handover: app), net: (handover: app))")
-"""Zenoh's runtime for the robots ``fleet run`` starts (``ZENOH_RUNTIME``, read once when the process
-opens its first session): every pool handed over to one worker thread, instead of Zenoh's eight
-threads a session. A robot sends two messages a period and receives a few; one thread does it
-with less CPU and fewer context switches (docs/benchmarks.md, "CPU per robot tick")."""
+"""A ``ZENOH_RUNTIME`` that hands every Zenoh pool of a process over to one worker thread (3 threads
+a session instead of 8). Measured, not adopted: a bare client used 18 % less CPU with it, a robot
+no measurably less, and the hub then spent 40 % more (docs/benchmarks.md, "CPU per robot tick").
+``FLEET_AGENT_ZENOH_RUNTIME=single`` gives it to the robots ``fleet run`` starts."""
 
 AGENT_RUNTIME_ENV = "FLEET_AGENT_ZENOH_RUNTIME"
-"""Set to ``zenoh-default`` for Zenoh's own pools in the robots, or to a ``ZENOH_RUNTIME`` value."""
+"""``single`` for :data:`AGENT_ZENOH_RUNTIME` in the robots, or a ``ZENOH_RUNTIME`` value; unset or
+``zenoh-default``: Zenoh's own pools."""
 
 
 def agent_env(env: Mapping[str, str]) -> dict[str, str]:
-    """The environment of a robot process started by ``fleet run``: ``env`` with ``ZENOH_RUNTIME``.
+    """The environment of a robot process started by ``fleet run``: ``env``, with the robots' Zenoh
+    runtime when ``$FLEET_AGENT_ZENOH_RUNTIME`` asks for one.
 
-    A ``ZENOH_RUNTIME`` the user set is kept; else ``$FLEET_AGENT_ZENOH_RUNTIME`` (``zenoh-default``:
-    none) or :data:`AGENT_ZENOH_RUNTIME`. Only for the robots: the hub and the launcher keep
-    Zenoh's defaults (the hub forwards for everyone).
+    A ``ZENOH_RUNTIME`` the user set is kept. Only for the robots: the hub and the launcher keep
+    the environment they have (the hub forwards for everyone).
     """
     out = dict(env)
     if "ZENOH_RUNTIME" in out:
         return out
-    choice = out.get(AGENT_RUNTIME_ENV, AGENT_ZENOH_RUNTIME).strip()
+    choice = out.get(AGENT_RUNTIME_ENV, "").strip()
+    if choice == "single":
+        choice = AGENT_ZENOH_RUNTIME
     if choice and choice != "zenoh-default":
         out["ZENOH_RUNTIME"] = choice  # an empty ZENOH_RUNTIME makes Zenoh panic: leave it unset
     return out

@@ -251,10 +251,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--baseline", action="store_true",
                     help="after each fleet run, the same for N bare zenoh-python clients (tools/bench_bare.py)")
     ap.add_argument("--agent-runtime", nargs="+", default=["fleet"],
-                    help="the robots' Zenoh runtime, one run set per value: 'fleet' (fleet run's choice, "
-                    "zenohcfg.AGENT_ZENOH_RUNTIME), 'zenoh-default' (Zenoh's own pools) or a ZENOH_RUNTIME value")
+                    help="the robots' Zenoh runtime, one run set per value: 'fleet' (fleet run's default: Zenoh's "
+                    "own pools), 'single' (zenohcfg.AGENT_ZENOH_RUNTIME) or a ZENOH_RUNTIME value")
+    ap.add_argument("--alive-timeout", type=float, help="fleet run --alive-timeout (a large fleet on a busy machine)")
     ap.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = ap.parse_args(argv)
+    extra = ["--alive-timeout", f"{args.alive_timeout:g}"] if args.alive_timeout else []
     rows = []
     print("| N | speed | period | lateness p50 / p99 / max ms | misses | delivery min | usable min | fresh ratio "
           "| CPU ms per robot tick | bare client ms per tick | hub % core | launcher % core | machine busy % "
@@ -272,7 +274,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             os.environ.pop(AGENT_RUNTIME_ENV, None)
                         else:
                             os.environ[AGENT_RUNTIME_ENV] = rt
-                        r = run_one(n, speed, args.duration, args.topology, Path(d), stagger)
+                        r = run_one(n, speed, args.duration, args.topology, Path(d), stagger, extra)
                         r["agent_runtime"] = rt
                         if args.baseline:
                             r["bare"] = run_bare(n, speed, args.duration, Path(d), stagger,

@@ -120,9 +120,11 @@ def test_the_hub_asks_to_run_ahead_of_the_robots(tmp_path: Path) -> None:
         hub.kill()
 
 
-def test_robots_get_one_zenoh_thread_pool_and_a_users_choice_is_kept() -> None:
+def test_the_robots_zenoh_runtime_is_chosen_where_they_start_and_a_users_choice_is_kept() -> None:
     base = {"PATH": os.environ.get("PATH", "")}
-    assert zenohcfg.agent_env(base)["ZENOH_RUNTIME"] == zenohcfg.AGENT_ZENOH_RUNTIME
+    assert "ZENOH_RUNTIME" not in zenohcfg.agent_env(base)  # measured, not adopted: Zenoh's pools
+    assert zenohcfg.agent_env({**base, zenohcfg.AGENT_RUNTIME_ENV: "single"})["ZENOH_RUNTIME"] \
+        == zenohcfg.AGENT_ZENOH_RUNTIME
     assert zenohcfg.agent_env({**base, "ZENOH_RUNTIME": "(app: (worker_threads: 3))"})["ZENOH_RUNTIME"] \
         == "(app: (worker_threads: 3))"
     assert "ZENOH_RUNTIME" not in zenohcfg.agent_env({**base, zenohcfg.AGENT_RUNTIME_ENV: "zenoh-default"})
@@ -131,8 +133,8 @@ def test_robots_get_one_zenoh_thread_pool_and_a_users_choice_is_kept() -> None:
 
 
 def test_the_robots_zenoh_runtime_takes_fewer_threads_and_still_carries_messages(tmp_path: Path) -> None:
-    """A client process with the robots' environment: fewer threads than with Zenoh's pools, and
-    a message it publishes comes back to it through the hub."""
+    """A client process with the single-pool runtime: fewer threads than with Zenoh's pools, and a
+    message it publishes comes back to it through the hub."""
     import subprocess
     import sys
 
@@ -155,9 +157,9 @@ def test_the_robots_zenoh_runtime_takes_fewer_threads_and_still_carries_messages
     root = Path(__file__).resolve().parents[2]
     try:
         threads = {}
-        for name, env in (("fleet", zenohcfg.agent_env({k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"})),
-                          ("zenoh", {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"})):
-            env.pop(zenohcfg.AGENT_RUNTIME_ENV, None)
+        plain = {k: v for k, v in os.environ.items() if k not in ("ZENOH_RUNTIME", zenohcfg.AGENT_RUNTIME_ENV)}
+        for name, env in (("fleet", zenohcfg.agent_env({**plain, zenohcfg.AGENT_RUNTIME_ENV: "single"})),
+                          ("zenoh", zenohcfg.agent_env(plain))):
             out = subprocess.run([sys.executable, "-c", code, hub.endpoint], env=env, cwd=root,
                                  capture_output=True, text=True, timeout=60)
             assert out.returncode == 0, out.stderr[-2000:]
