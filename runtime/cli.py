@@ -95,6 +95,9 @@ def _parser() -> argparse.ArgumentParser:
 
     ro = sub.add_parser("router", help="run a Zenoh router for fleets whose hosts should relay through it")
     ro.add_argument("--listen", action="append", default=[], help="endpoint to listen on (repeatable), e.g. udp/0.0.0.0:7447")
+    ro.add_argument("--connect", action="append", default=[],
+                    help="another router to mesh with (repeatable), e.g. tcp/10.0.0.6:7447: the robots of "
+                    "each cell connect to their own router, the routers to each other (docs/deploy.md)")
     ro.add_argument("--zenoh-config", type=Path, help="a Zenoh JSON5 router configuration instead")
     _security_args(ro, router=True)
 
@@ -360,14 +363,15 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     spec = _security_spec(args)
     if args.zenoh_config is not None:
-        config = zenohcfg.config_from_file(args.zenoh_config, field="--zenoh-config")
+        config = zenohcfg.config_from_file(args.zenoh_config, {"connect/endpoints": args.connect} if args.connect
+                                           else None, field="--zenoh-config")
     else:
         listen = args.listen or ["udp/127.0.0.1:7447"]
         if spec is not None:
             from runtime.security import secure_endpoint
 
             listen = [secure_endpoint(e) for e in listen]
-        config = zenohcfg.router_config(listen)
+        config = zenohcfg.router_config(listen, connect=args.connect)
     if spec is not None:
         from runtime.security import apply_router_security
 

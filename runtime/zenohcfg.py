@@ -137,20 +137,27 @@ def client_config(
     return c
 
 
-def router_config(listen: Sequence[str], *, admin: bool = True) -> zenoh.Config:
+def router_config(listen: Sequence[str], *, admin: bool = True, connect: Sequence[str] = ()) -> zenoh.Config:
     """The hub's session: a router listening on ``listen`` (port 0 lets the OS choose).
 
     ``admin`` enables Zenoh's read-only admin space, which is how the hub learns the
     port the OS picked (``@/<zid>/router`` lists its locators).
+    ``connect``: other routers to mesh with (the router of each cell or host lists the
+    others, or some of them: Zenoh routes between routers by link state, over several hops
+    if need be). A router keeps trying to reach one that is not up yet, and reconnects to one
+    that comes back.
     """
     eps = _endpoints(listen, "listen")
     if not eps:
         raise MissionError("listen", "a hub needs at least one listen endpoint")
+    peers = _endpoints(connect, "connect")
     c = zenoh.Config()
     _set(c, "mode", "router")
     _no_scouting(c)
     _set(c, "listen/endpoints", eps)
-    _set(c, "connect/endpoints", [])
+    _set(c, "connect/endpoints", peers)
+    if peers:
+        _set(c, "connect/retry", _RETRY)
     if admin:
         _set(c, "adminspace/enabled", True)
         _set(c, "adminspace/permissions", {"read": True, "write": False})

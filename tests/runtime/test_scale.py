@@ -168,3 +168,55 @@ def test_the_robots_zenoh_runtime_takes_fewer_threads_and_still_carries_messages
     finally:
         hub.close()
         hub.kill()
+
+
+def test_meshed_routers_carry_a_fleet_across_cells_and_a_dead_router_cuts_only_its_cell() -> None:
+    """Three `fleet router` processes meshed over loopback TCP (B connects to A, C to A and B), one
+    client in each cell: what a client of one cell publishes reaches the clients of the others;
+    after kill -9 of C's router, A's and B's clients still exchange, and C's client hears nothing."""
+    from tests.runtime.fleetproc import Proc
+
+    ports = [zenohcfg.free_tcp_port() for _ in range(3)]
+    eps = [f"tcp/127.0.0.1:{p}" for p in ports]
+    connect = [[], [eps[0]], [eps[0], eps[1]]]
+    routers = [Proc(["router", "--listen", eps[i], *sum((["--connect", c] for c in connect[i]), [])])
+               for i in range(3)]
+    sessions: list[zenoh.Session] = []
+    try:
+        for r in routers:  # the router says so on stdout once a client of it got its answer
+            assert holds_within(lambda r=r: any("listening on" in ln for ln in r.out), 60.0, poll=0.05), r.err
+        for ep in eps:
+            sessions.append(open_session(zenohcfg.client_config([ep], timeout_ms=10000, lease_ms=HUB_LEASE_MS),
+                                         timeout=15.0))
+        heard: list[set[str]] = [set(), set(), set()]
+        lock = threading.Lock()
+
+        def listener(i: int):
+            def on(sample: zenoh.Sample) -> None:
+                with lock:
+                    heard[i].add(sample.payload.to_bytes().decode())
+            return on
+
+        subs = [s.declare_subscriber("scale/mesh/*", zenoh.handlers.Callback(listener(i), indirect=False))
+                for i, s in enumerate(sessions)]
+        pubs = [s.declare_publisher(f"scale/mesh/{i}") for i, s in enumerate(sessions)]
+
+        def all_hear(senders: list[int], receivers: list[int], tag: str) -> bool:
+            for i in senders:
+                pubs[i].put(f"{tag}{i}".encode())
+            with lock:
+                return all(f"{tag}{i}" in heard[j] for i in senders for j in receivers if j != i)
+
+        assert holds_within(lambda: all_hear([0, 1, 2], [0, 1, 2], "a"), 30.0, poll=0.1), heard
+        routers[2].kill()  # kill -9 of cell C's router (by its process group)
+        assert holds_within(lambda: all_hear([0, 1], [0, 1], "b"), 30.0, poll=0.1), heard
+        with lock:
+            assert not {"b0", "b1"} & heard[2], "a client of the dead router's cell still hears the fleet"
+        assert all(r.popen.poll() is None for r in routers[:2]), "the other routers must live on"
+        for s in subs:
+            s.undeclare()
+    finally:
+        for s in sessions:
+            close_session(s, timeout=1.0)
+        for r in routers:
+            r.kill()
