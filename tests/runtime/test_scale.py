@@ -4,7 +4,8 @@ At 200 robots on two cores the hub was starved of CPU at the start of the missio
 than its sessions' lease; over UDP Zenoh 1.10's listener then waits forever on a session it
 dropped and reads nothing from anyone again. These tests pin the two remedies by their
 mechanism, with a few clients instead of 200: a hub stalled past the lease serves again, and
-the hub asks to be scheduled ahead of the robots.
+the hub asks to be scheduled ahead of the robots. Also: the robots' Zenoh runtime is chosen
+where they start, and routers meshed with ``fleet router --connect`` carry a fleet across cells.
 """
 
 from __future__ import annotations
