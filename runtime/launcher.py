@@ -1,7 +1,7 @@
 """``fleet run``: one OS process per robot over Zenoh, supervised.
 
 The launcher validates the mission, opens the hub (a Zenoh router on a loopback
-UDP port the OS picks), spawns one ``fleet agent`` per robot (or only the ids of
+TCP port the OS picks), spawns one ``fleet agent`` per robot (or only the ids of
 ``--only``; the others are expected from other hosts), waits until every
 expected robot is alive (liveliness), publishes the start time (and
 repeats it, so a late or restarted agent can join), shows progress, and at the
@@ -57,7 +57,7 @@ class RunConfig:
     out: Path | None = None
     speed: float = 1.0
     only: tuple[int, ...] | None = None
-    listen: str = "udp/127.0.0.1:0"
+    listen: str = "tcp/127.0.0.1:0"  # = zenohcfg.LOCAL_HUB_LISTEN (scale: not UDP, docs/benchmarks.md)
     alive_timeout: float | None = None
     start_lead: float = 0.5
     progress: bool | None = None
@@ -437,7 +437,10 @@ class Launcher:
         return args
 
     def _child_env(self) -> dict[str, str]:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", LAUNCHER_PID_ENV: str(os.getpid())}
+        # scale: the robots' Zenoh runtime (docs/benchmarks.md, "CPU per robot tick")
+        from runtime.zenohcfg import agent_env
+
+        env = agent_env({**os.environ, "PYTHONUNBUFFERED": "1", LAUNCHER_PID_ENV: str(os.getpid())})
         if self.cfg.fleet_key is None:
             env.pop(auth.ENV_VAR, None)  # an unsigned fleet: children must not sign either
         return env

@@ -23,6 +23,47 @@ import zenoh
 
 from runtime.errors import MissionError
 
+LOCAL_HUB_LISTEN = "tcp/127.0.0.1:0"
+"""Where ``fleet run`` opens its own hub by default: TCP on loopback, a port the OS picks.
+
+Not UDP: Zenoh 1.10's UDP listener reads every client's datagrams on one task and hands each
+to its link through a one-slot mailbox, waiting until the link has taken the previous one.
+Once the hub has dropped a session (its lease ran out: the hub was stopped, or starved of
+CPU on a saturated machine) while that client still sends, the wait never ends and the hub
+reads nothing from anyone again: its socket fills and the kernel drops the rest. Over TCP
+every client has its own connection, its own reader and flow control; a hub that was stalled
+serves its clients again within a second (docs/benchmarks.md, "200 robots")."""
+
+AGENT_ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), acc: (handover: app), "
+                       "tx: (handover: app), net: (handover: app))")
+"""A ``ZENOH_RUNTIME`` that hands every Zenoh pool of a process over to one worker thread (3 threads
+a session instead of 8). Measured, not adopted: a bare client used 18 % less CPU with it, a robot
+no measurably less, and the hub then spent 40 % more (docs/benchmarks.md, "CPU per robot tick").
+``FLEET_AGENT_ZENOH_RUNTIME=single`` gives it to the robots ``fleet run`` starts."""
+
+AGENT_RUNTIME_ENV = "FLEET_AGENT_ZENOH_RUNTIME"
+"""``single`` for :data:`AGENT_ZENOH_RUNTIME` in the robots, or a ``ZENOH_RUNTIME`` value; unset or
+``zenoh-default``: Zenoh's own pools."""
+
+
+def agent_env(env: Mapping[str, str]) -> dict[str, str]:
+    """The environment of a robot process started by ``fleet run``: ``env``, with the robots' Zenoh
+    runtime when ``$FLEET_AGENT_ZENOH_RUNTIME`` asks for one.
+
+    A ``ZENOH_RUNTIME`` the user set is kept. Only for the robots: the hub and the launcher keep
+    the environment they have (the hub forwards for everyone).
+    """
+    out = dict(env)
+    if "ZENOH_RUNTIME" in out:
+        return out
+    choice = out.get(AGENT_RUNTIME_ENV, "").strip()
+    if choice == "single":
+        choice = AGENT_ZENOH_RUNTIME
+    if choice and choice != "zenoh-default":
+        out["ZENOH_RUNTIME"] = choice  # an empty ZENOH_RUNTIME makes Zenoh panic: leave it unset
+    return out
+
+
 DEFAULT_CONNECT_TIMEOUT_MS = 5000
 """How long a client keeps retrying to reach the hub when opened before it (a start-up race)."""
 
@@ -96,20 +137,27 @@ def client_config(
     return c
 
 
-def router_config(listen: Sequence[str], *, admin: bool = True) -> zenoh.Config:
+def router_config(listen: Sequence[str], *, admin: bool = True, connect: Sequence[str] = ()) -> zenoh.Config:
     """The hub's session: a router listening on ``listen`` (port 0 lets the OS choose).
 
     ``admin`` enables Zenoh's read-only admin space, which is how the hub learns the
     port the OS picked (``@/<zid>/router`` lists its locators).
+    ``connect``: other routers to mesh with (the router of each cell or host lists the
+    others, or some of them: Zenoh routes between routers by link state, over several hops
+    if need be). A router keeps trying to reach one that is not up yet, and reconnects to one
+    that comes back.
     """
     eps = _endpoints(listen, "listen")
     if not eps:
         raise MissionError("listen", "a hub needs at least one listen endpoint")
+    peers = _endpoints(connect, "connect")
     c = zenoh.Config()
     _set(c, "mode", "router")
     _no_scouting(c)
     _set(c, "listen/endpoints", eps)
-    _set(c, "connect/endpoints", [])
+    _set(c, "connect/endpoints", peers)
+    if peers:
+        _set(c, "connect/retry", _RETRY)
     if admin:
         _set(c, "adminspace/enabled", True)
         _set(c, "adminspace/permissions", {"read": True, "write": False})
