@@ -128,6 +128,12 @@ class FormationApp:
         }
         return out
 
+    def scene(self, mission: Mission, **options: Any) -> Any:
+        """The fleet as a Foxglove scene (``fleet sim/run --view``, ``run.mcap``): robots.scene."""
+        from robots.scene import FormationScene
+
+        return FormationScene(mission, **options)
+
     def summarize(self, mission: Mission, run_dir: Path) -> dict[str, Any]:
         from robots import summary
 

@@ -37,6 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--plot", action="store_true", help="also write the figures")
     s.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="show a progress bar (default: on a terminal)")
+    _view_args(s, sim=True)
 
     r = sub.add_parser("run", help="run the fleet as one OS process per robot over Zenoh")
     r.add_argument("mission", type=Path)
@@ -61,6 +62,7 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--plot", action="store_true", help="also write the figures")
     r.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="show a progress bar (default: on a terminal)")
+    _view_args(r)
 
     a = sub.add_parser("agent", help="run one robot (normally started by fleet run)")
     a.add_argument("--mission", type=Path, help="the mission file (or give --fleet to fetch it from the launcher)")
@@ -101,6 +103,16 @@ def _parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plot", help="write the paper's figures for a run directory")
     pl.add_argument("run", type=Path)
     pl.add_argument("--out", type=Path, help="figure directory (default RUN/figures)")
+    pl.add_argument("--animate", action="store_true",
+                    help="also write an animation of the fleet (MP4 with ffmpeg, GIF otherwise)")
+    pl.add_argument("--fps", type=float, default=10.0, help="with --animate: frames per second of the file")
+    pl.add_argument("--every", type=int, help="with --animate: one frame every N ticks (default: about 200 frames)")
+    vw = sub.add_parser("view", help="serve a finished run (its run.mcap) to Foxglove, with playback control")
+    vw.add_argument("run", type=Path)
+    vw.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765; 0: any free port)")
+    vw.add_argument("--host", default="127.0.0.1", help="interface to listen on (default loopback)")
+    vw.add_argument("--speed", type=float, default=1.0, help="initial playback speed (mission s per wall s)")
+    vw.add_argument("--paused", action="store_true", help="start paused at the first tick")
     # Its own options (fleet certs --help): main() hands the arguments over before parsing.
     sub.add_parser("certs", add_help=False,
                    help="make a fleet's credentials: CA, certificates, passwords, fleet key (--help for more)")
@@ -115,6 +127,50 @@ def _parser() -> argparse.ArgumentParser:
     tb.add_argument("--from", type=float, dest="start", metavar="T",
                     help="with --moving: start of the window [s] (default: the same stretch of path at every speed)")
     return p
+
+
+def _view_args(p: argparse.ArgumentParser, *, sim: bool = False) -> None:
+    g = p.add_argument_group("live view in Foxglove (docs/view.md)")
+    g.add_argument("--view", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve the run live on the Foxglove WebSocket protocol (default port 8765; 0: any free)")
+    g.add_argument("--view-port", type=int, metavar="PORT", help="the same as --view PORT")
+    g.add_argument("--view-host", default="127.0.0.1", help="interface the view listens on (default loopback)")
+    g.add_argument("--view-estimates", default=None, metavar="WHO",
+                   help="whose estimates are drawn as ghosts: all, none or a robot id "
+                        "(default: all up to 6 robots, robot 0 beyond)")
+    if sim:
+        g.add_argument("--view-wait", type=float, default=0.0, metavar="S",
+                       help="after the first tick, wait up to S seconds for a viewer to subscribe")
+        g.add_argument("--pace", type=float, default=None, metavar="X",
+                       help="mission seconds per wall second (default with --view: 1, real time; "
+                            "0: as fast as it goes)")
+
+
+def _start_view(args: argparse.Namespace, what: str) -> Any:
+    """The live server of --view, or None; its address printed. Bad ports are exit 2."""
+    port = args.view_port if args.view_port is not None else args.view
+    if port is None:
+        return None
+    if not 0 <= port <= 65535:
+        raise FleetError(f"--view-port: {port} is not a TCP port (0..65535)")
+    from runtime.view import LiveServer
+
+    wait = getattr(args, "view_wait", 0.0) or 0.0
+    if wait < 0:
+        raise FleetError(f"--view-wait: must be >= 0 s, got {wait:g}")
+    live = LiveServer(port, args.view_host, name=what, wait_viewer=wait)
+    _say(f"view: {live.url} (Foxglove: open connection, Foxglove WebSocket; layout configs/foxglove-layout.json)")
+    return live
+
+
+def _view_options(args: argparse.Namespace) -> dict[str, Any]:
+    who = args.view_estimates
+    if who is None or who in ("all", "none"):
+        return {"estimates": who}
+    try:
+        return {"estimates": int(who)}
+    except ValueError:
+        raise FleetError(f"--view-estimates: expected all, none or a robot id, got {who!r}") from None
 
 
 def _security_args(p: argparse.ArgumentParser, *, router: bool = False) -> None:
@@ -186,12 +242,20 @@ def cmd_sim(args: argparse.Namespace) -> int:
     run_dir = rundir.new_run_dir(mission.name, args.out)  # locked until the end of this command
     try:
         rundir.check_free_space(run_dir, mission)
+        view_opts = _view_options(args)
+        live = _start_view(args, f"fleet sim {mission.name}")
+        pace = args.pace if args.pace is not None else (1.0 if live is not None else 0.0)
         try:
-            result = simulate(app, mission, run_dir, progress=args.progress)
+            result = simulate(app, mission, run_dir, progress=args.progress, live=live, pace=pace,
+                              view_options=view_opts)
         except RecordingError as exc:
             return _recording_failed(run_dir, mission, exc.error.removeprefix(f"{exc.path}: "))
         except OSError as exc:  # mission.yaml or summary.json
             return _recording_failed(run_dir, mission, f"{exc.filename or run_dir}: {exc.strerror or exc}")
+        finally:
+            if live is not None:
+                live.close()
+                _say(live.summary())
         if _recording_broken(run_dir):
             return _recording_failed(run_dir, mission, "its file was not completed")
         s = result.summary
@@ -252,15 +316,30 @@ def _check_local_robots(args: argparse.Namespace) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    _check_local_robots(args)
+    view_opts = _view_options(args)
+    live = _start_view(args, f"fleet run {args.mission.stem}")
+    try:
+        result = _launch(args, live, view_opts)
+    finally:
+        if live is not None:
+            live.close()
+            _say(live.summary())
+    return _report_run(args, result)
+
+
+def _launch(args: argparse.Namespace, live: Any, view_opts: dict[str, Any]) -> Any:
     from runtime.launcher import RunConfig, launch
 
-    _check_local_robots(args)
-    result = launch(RunConfig(mission=args.mission, out=args.out, speed=args.speed, only=args.only,
+    return launch(RunConfig(mission=args.mission, out=args.out, speed=args.speed, only=args.only,
                               listen=args.listen, alive_timeout=args.alive_timeout, progress=args.progress,
                               stagger=args.stagger, fleet_key=auth.load_key(args.fleet_key_file),
                               fleet_key_file=args.fleet_key_file, router=args.router,
                               certs=args.certs, mtls=args.mtls, usrpwd=args.usrpwd, acl=args.acl,
-                              zenoh_config=args.zenoh_config))
+                              zenoh_config=args.zenoh_config, view=live, view_options=view_opts))
+
+
+def _report_run(args: argparse.Namespace, result: Any) -> int:
     s = result.summary
     if s.get("started"):
         fl = s.get("fleet", {})
@@ -432,6 +511,28 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    from runtime.view import Replay
+
+    mcap = args.run / "run.mcap" if args.run.is_dir() else args.run
+    if not mcap.is_file():
+        raise FleetError(f"{args.run}: not a run directory (no run.mcap)")
+    if not 0 <= args.port <= 65535:
+        raise FleetError(f"--port: {args.port} is not a TCP port (0..65535)")
+    if not (args.speed > 0):
+        raise FleetError(f"--speed: must be > 0, got {args.speed:g}")
+    replay = Replay(mcap, args.port, args.host, speed=args.speed, play=not args.paused)
+    span = (replay.end_ns - replay.start_ns) / 1e9
+    _say(f"view: {replay.url} serves {mcap} ({len(replay.messages)} messages, {span:.1f} s; "
+         f"{'paused' if args.paused else f'playing at {args.speed:g}x'}); Ctrl-C stops")
+    try:
+        replay.serve()
+    except KeyboardInterrupt:
+        pass
+    _say(f"view: stopped after {replay.requests} playback requests")
+    return EXIT_OK
+
+
 def cmd_hash(args: argparse.Namespace) -> int:
     """Print the hash an agent will check, before anything runs: the launcher serves the resolved
     mission exactly as it writes it into the run directory (mission.yaml)."""
@@ -469,7 +570,7 @@ def cmd_table(args: argparse.Namespace) -> int:
 
 COMMANDS = {"hash": cmd_hash, "check": cmd_check, "sim": cmd_sim, "run": cmd_run, "agent": cmd_agent,
             "plot": cmd_plot, "campaign": campaign.cmd_campaign, "router": cmd_router, "merge": cmd_merge,
-            "table": cmd_table}
+            "table": cmd_table, "view": cmd_view}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -66,6 +66,10 @@ class RunConfig:
     fleet_key_file: Path | None = None
     """Where the key came from; children get the same file, or inherit $FLEET_KEY."""
     echo: TextIO | None = None
+    view: Any = None
+    """A :class:`runtime.view.LiveServer`: the launcher follows the robots' recordings and shows
+    the fleet on it (``fleet run --view``)."""
+    view_options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -263,8 +267,16 @@ class Launcher:
                      f"hub {hub.endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
             started = True
             self.timing["start_unix_ns"] = start.t0_unix_ns
+            if self.cfg.view is not None:  # off the robots' processes: it reads their recordings
+                from runtime.view import RunFollower
+
+                self.follower = RunFollower(self.app, m, run_dir, self.cfg.view,
+                                            events=lambda: sorted(self.fault_events + self.hub_events,
+                                                                  key=lambda e: e["t"]), **self.cfg.view_options)
             code = self._supervise(hub, start, watcher, status)
         finally:
+            if getattr(self, "follower", None) is not None:
+                self.follower.close()
             self._stop_children(hub)
             if hub is not None and started:
                 self._fetch_remote(hub)

@@ -31,6 +31,7 @@ from runtime.errors import FleetError
 from runtime.faults import merge_link_stats, network_summary
 from runtime.recorder import Recorder
 from runtime.runs import read_messages
+from runtime.view import attach_scene
 
 
 def down_record(last: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -207,6 +208,7 @@ def merge(app: App, mission: MissionLike, run_dir: Path, events: list[dict[str, 
     tmp = rundir.temporary_path(target)
     try:
         with Recorder(tmp, channels) as rec:
+            attach_scene(app, mission, rec, channels)  # the scene in Foxglove's schemas, beside the JSON
             rec.add_metadata("run", {"mode": "run", "mission": mission.name, "fleet": mission.fleet,
                                      "seed": str(mission.seed)})
             for k in range(n_ticks):

@@ -31,7 +31,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -205,6 +205,9 @@ class Recorder:
         self.dropped = 0
         """Messages not recorded because of :attr:`error`: those still buffered when it
         happened (part of them may be in the file) and every one written after it."""
+        self.sinks: list[Callable[[str, float, Mapping[str, Any]], None]] = []
+        """Called with ``(topic, t, message)`` after every :meth:`write` (e.g. the scene of
+        :mod:`runtime.view`); a sink must not raise."""
         self._channel_ids: dict[str, int] = {}
         self._schema_ids: dict[tuple[str, bytes], int] = {}
         self._closed = False
@@ -295,13 +298,45 @@ class Recorder:
         ValueError
             If ``t`` is negative or not finite, or the recorder is closed.
         """
+        self.write_encoded(topic, t, encode(message))
+        for sink in self.sinks:
+            sink(topic, t, message)
+
+    def ensure_encoded_channel(self, topic: str, schema_name: str, schema_encoding: str, schema_data: bytes,
+                               message_encoding: str) -> int:
+        """Register ``topic`` for messages already encoded (e.g. ``protobuf`` with a Foxglove
+        schema) unless it already is; return its channel id."""
+        found = self._channel_ids.get(topic)
+        if found is not None:
+            return found
+        with self._lock:
+            self._check_open()
+            found = self._channel_ids.get(topic)
+            if found is not None:
+                return found
+            channel_id = len(self._channel_ids) + 1
+            if self.error is None:
+                try:
+                    schema_id = self._schema_ids.get((schema_name, schema_data))
+                    if schema_id is None:
+                        schema_id = self._writer.register_schema(name=schema_name, encoding=schema_encoding,
+                                                                 data=schema_data)
+                        self._schema_ids[(schema_name, schema_data)] = schema_id
+                    channel_id = self._writer.register_channel(topic=topic, message_encoding=message_encoding,
+                                                               schema_id=schema_id)
+                except OSError as exc:
+                    self._fail(exc)
+            self._channel_ids[topic] = channel_id
+            return channel_id
+
+    def write_encoded(self, topic: str, t: float, data: bytes) -> None:
+        """Record the encoded message ``data`` on ``topic`` at mission time ``t`` [s] (see :meth:`write`)."""
         channel_id = self._channel_ids.get(topic)
         if channel_id is None:
             raise KeyError(f"recorder {self.path}: topic {topic!r} is not registered (ensure_channel first)")
         t = float(t)
         if not (t >= 0.0 and math.isfinite(t)):
             raise ValueError(f"recorder {self.path}: mission time must be finite and >= 0, got {t!r}")
-        data = encode(message)
         stamp = round(t * 1e9)
         with self._lock:
             self._check_open()

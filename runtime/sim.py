@@ -34,6 +34,7 @@ from runtime.progress import LazyProgress
 from runtime.recorder import Recorder, RecordingError
 from runtime.robotfaults import RobotFaults
 from runtime.transport.memory import MemoryBus
+from runtime.view import attach_scene, wall_pacer
 from runtime.world import TruthBoard
 
 
@@ -57,7 +58,10 @@ def sim_run_id(seed: int) -> int:
 
 
 def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | None = None,
-             summarize: bool = True) -> SimResult:
+             summarize: bool = True, live: Any = None, pace: float = 0.0,
+             view_options: dict[str, Any] | None = None) -> SimResult:
+    """``live``: a :class:`runtime.view.LiveServer` to show the run on; ``pace``: mission seconds
+    per wall second (0: as fast as it goes)."""
     t_wall = time.perf_counter()
     run_dir.mkdir(parents=True, exist_ok=True)
     rundir.write_mission(run_dir, mission.resolved())
@@ -96,6 +100,7 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     next_k = 0
     with Recorder(run_dir / "run.mcap", channels) as rec, \
             LazyProgress(mission.duration, f"sim {mission.name}", enabled=progress) as bar:
+        attach_scene(app, mission, rec, channels, live=live, pace=wall_pacer(pace), **(view_options or {}))  # the scene in run.mcap
         rec.add_metadata("run", {"mode": "sim", "mission": mission.name, "fleet": mission.fleet,
                                  "seed": str(mission.seed)})
         for f in faults.faults:

@@ -1,0 +1,385 @@
+"""The formation fleet as a Foxglove scene, built from the records a run already makes.
+
+:class:`FormationScene` is the formation application's scene builder
+(:class:`runtime.view.SceneBuilder`): each tick's robot records, the fleet reference and
+metrics that ``observe`` made of them, the link records and the graph in force become
+messages of Foxglove's well-known schemas, all in the frame ``world``:
+
+===========================  ====================  ==========================================
+topic                        schema                what
+===========================  ====================  ==========================================
+``/tf``                      FrameTransforms       ``world`` -> ``robot/<i>``: true pose
+``/robot/<i>/pose``          PoseInFrame           true pose with heading
+``/scene/robots``            SceneUpdate           bodies (arrow along the heading, or a ball
+                                                   for point robots), ids; down robots grey
+``/scene/trails``            SceneUpdate           the last ``trail`` s of every path
+``/scene/reference``         SceneUpdate           desired centroid path and centroid now,
+                                                   desired formation now
+``/scene/arena``             SceneUpdate           the arena's walls (unicycle plants)
+``/scene/estimates``         SceneUpdate           what the observers believe: a ghost per
+                                                   robot, a line to the true position (error)
+``/scene/graph``             SceneUpdate           edges in force (grey), used this tick
+                                                   (green fresh -> red as old as max_age),
+                                                   in force but without a fresh estimate
+                                                   (red, with a cross: dropped or stale)
+``/scene/covariance``        SceneUpdate           EKF pose estimate and 3-sigma ellipse of
+                                                   its position (from the recorded diagonal)
+``/robot/<i>/scan``          LaserScan             the laser scans the records carry
+``/scene/events``            Log                   fault events as they happen
+===========================  ====================  ==========================================
+
+Static parts (arena, centroid path) are sent again every ``static_every`` s of mission
+time, so a viewer that connects late, or a replay that seeks, has them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CubePrimitive,
+    FrameTransform,
+    FrameTransforms,
+    LaserScan,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    Point3,
+    Pose,
+    PoseInFrame,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
+
+WORLD = "world"
+_PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74),
+            (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81)]
+
+
+def robot_color(i: int, alpha: float = 1.0) -> Color:
+    r, g, b = _PALETTE[i % len(_PALETTE)]
+    return Color(r=r, g=g, b=b, a=alpha)
+
+
+def age_color(age: float, max_age: float) -> Color:
+    """Green for a fresh estimate (one tick old or less), through yellow, to red at ``max_age``."""
+    x = 0.0 if not (max_age > 0) else min(1.0, max(0.0, age / max_age))
+    return Color(r=min(1.0, 2 * x), g=min(1.0, 2 * (1 - x)), b=0.1, a=0.95)
+
+
+def _stamp(t: float) -> Timestamp:
+    ns = round(max(0.0, t) * 1e9)
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def _yaw(theta: float | None) -> Quaternion:
+    th = 0.0 if theta is None or not math.isfinite(theta) else float(theta)
+    return Quaternion(x=0.0, y=0.0, z=math.sin(th / 2), w=math.cos(th / 2))
+
+
+def _p3(p: Sequence[float], z: float = 0.0) -> Point3:
+    return Point3(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else z)
+
+
+def _v3(p: Sequence[float], z: float = 0.0) -> Vector3:
+    return Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2]) if len(p) > 2 else z)
+
+
+def _finite(p: Any) -> bool:
+    if p is None:
+        return False
+    a = np.asarray(p, dtype=float)
+    return bool(a.size) and bool(np.isfinite(a).all())
+
+
+def _pose(p: Sequence[float], theta: float | None = None, z: float = 0.0) -> Pose:
+    return Pose(position=_v3(p, z), orientation=_yaw(theta))
+
+
+class FormationScene:
+    """The scene builder of the formation application (see the module docstring).
+
+    Parameters
+    ----------
+    mission : robots.mission.Mission
+    estimates : "all", "none" or a robot id
+        Whose beliefs are drawn as ghosts. Default: every robot's for up to 6 robots, robot 0's
+        beyond (N^2 ghosts crowd a large fleet).
+    trail : float
+        Length of the trails [s of mission time].
+    """
+
+    def __init__(self, mission: Any, estimates: str | int | None = None, trail: float = 30.0,
+                 static_every: float = 5.0) -> None:
+        self.mission = mission
+        self.n = int(mission.n_robots)
+        self.dims = int(mission.dims)
+        self.T = float(mission.sample_time)
+        self.max_age = float(getattr(mission, "max_age", 0.0) or 0.0) or 3 * self.T
+        if estimates is None:
+            estimates = "all" if self.n <= 6 else 0
+        if estimates == "all":
+            self.observers = list(range(self.n))
+        elif estimates == "none":
+            self.observers = []
+        else:
+            obs = int(estimates)
+            if not 0 <= obs < self.n:
+                from runtime.errors import FleetError
+
+                raise FleetError(f"--view-estimates: no robot {obs} in a fleet of {self.n} (0..{self.n - 1}, all, none)")
+            self.observers = [obs]
+        self.trail_len = max(2, round(trail / self.T))
+        self.trail_every = max(1, round(1.0 / self.T))  # trails drawn about once a second
+        self.static_every = max(1, round(static_every / self.T))
+        self.trails: list[deque[Point3]] = [deque(maxlen=self.trail_len) for _ in range(self.n)]
+        self.frames = 0
+        self.arena = None
+        plant = getattr(mission, "plant", None)
+        if plant is not None and getattr(plant, "arena", ""):
+            from robots.arenas import ARENAS
+
+            self.arena = ARENAS.get(plant.arena)
+        self.unicycle = plant is not None and getattr(plant, "model", "") == "unicycle"
+        self._path = self._centroid_path()
+        self.scale = self._scale()
+
+    # -- static parts --------------------------------------------------------------------
+
+    def _centroid_path(self) -> list[Point3]:
+        ref = self.mission.reference
+        steps = max(2, min(600, int(self.mission.duration / self.T) + 1))
+        pts = []
+        for t in np.linspace(0.0, float(self.mission.duration), steps):
+            s1 = np.asarray(ref.sample(float(t)).s1d, dtype=float)
+            if np.isfinite(s1).all():
+                pts.append(_p3(s1))
+        return pts
+
+    def _scale(self) -> float:
+        """A size for the bodies [m]: a fraction of the formation's extent."""
+        if self.arena is not None:
+            x0, y0, x1, y1 = self.arena.bounds()
+            return max(0.05, 0.02 * max(x1 - x0, y1 - y0))
+        d = np.asarray(self.mission.reference.desired_positions(0.0), dtype=float)
+        ext = float(np.ptp(d, axis=0).max()) if d.size else 1.0
+        return max(0.03, 0.08 * ext)
+
+    def _static(self, t: float) -> list[tuple[str, Any]]:
+        out: list[tuple[str, Any]] = []
+        ts = _stamp(t)
+        if self.arena is not None:
+            pts = []
+            for x0, y0, x1, y1 in self.arena.segments():
+                pts += [Point3(x=float(x0), y=float(y0), z=0.0), Point3(x=float(x1), y=float(y1), z=0.0)]
+            walls = SceneEntity(timestamp=ts, frame_id=WORLD, id="arena", lines=[LinePrimitive(
+                type=LinePrimitiveLineType.LineList, points=pts, thickness=0.02, color=Color(r=0.3, g=0.3, b=0.3, a=1.0))])
+            out.append(("/scene/arena", SceneUpdate(entities=[walls])))
+        path = SceneEntity(timestamp=ts, frame_id=WORLD, id="centroid_path", lines=[LinePrimitive(
+            type=LinePrimitiveLineType.LineStrip, points=self._path, thickness=0.3 * self.scale,
+            color=Color(r=0.2, g=0.2, b=0.2, a=0.5))])
+        out.append(("/scene/reference", SceneUpdate(entities=[path])))
+        return out
+
+    # -- one tick --------------------------------------------------------------------------
+
+    def frame(self, t: float, records: Sequence[Mapping[str, Any] | None], messages: Mapping[str, Any],
+              links: Sequence[Mapping[str, Any] | None], topology: Mapping[str, Any]) -> list[tuple[str, Any]]:
+        out: list[tuple[str, Any]] = []
+        if self.frames % self.static_every == 0:
+            out += self._static(t)
+        ts = _stamp(t)
+        s = self.scale
+        x = np.full((self.n, self.dims), np.nan)
+        heading: list[float | None] = [None] * self.n
+        for i, rec in enumerate(records):
+            if rec is not None and _finite(rec.get("true_position")):
+                x[i] = np.asarray(rec["true_position"], dtype=float)[: self.dims]
+                heading[i] = rec.get("heading")
+        # true poses: frames, poses, bodies
+        transforms, bodies = [], []
+        for i, rec in enumerate(records):
+            if rec is None or not np.isfinite(x[i]).all():
+                bodies.append(SceneEntity(timestamp=ts, frame_id=WORLD, id=f"robot/{i}", texts=[TextPrimitive(
+                    pose=_pose([0.0, 0.0]), text=f"{i}?", billboard=True, font_size=12, scale_invariant=True,
+                    color=Color(r=0.6, g=0.6, b=0.6, a=0.0))]))
+                continue
+            th = heading[i]
+            transforms.append(FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=f"robot/{i}",
+                                             translation=_v3(x[i]), rotation=_yaw(th)))
+            out.append((f"/robot/{i}/pose", PoseInFrame(timestamp=ts, frame_id=WORLD, pose=_pose(x[i], th))))
+            down = bool(rec.get("down"))
+            stalled = bool(rec.get("stalled"))
+            color = Color(r=0.55, g=0.55, b=0.55, a=0.6) if down else robot_color(i)
+            label = f"{i}" + (" down" if down else " stalled" if stalled else " blocked" if rec.get("blocked") else "")
+            text = TextPrimitive(pose=_pose(x[i], None, 0.0 if self.dims > 2 else 2 * s), text=label, billboard=True,
+                                 font_size=14, scale_invariant=True, color=Color(r=0, g=0, b=0, a=1))
+            ent: dict[str, Any] = {"timestamp": ts, "frame_id": WORLD, "id": f"robot/{i}", "texts": [text]}
+            if th is not None and math.isfinite(th):
+                ent["arrows"] = [ArrowPrimitive(pose=_pose(x[i], th), shaft_length=1.2 * s, shaft_diameter=0.35 * s,
+                                                head_length=0.8 * s, head_diameter=0.8 * s, color=color)]
+            else:
+                ent["spheres"] = [SpherePrimitive(pose=_pose(x[i]), size=Vector3(x=s, y=s, z=s), color=color)]
+            bodies.append(SceneEntity(**ent))
+            self.trails[i].append(_p3(x[i]))
+        out.append(("/tf", FrameTransforms(transforms=transforms)))
+        out.append(("/scene/robots", SceneUpdate(entities=bodies)))
+        if self.frames % self.trail_every == 0:
+            trails = [SceneEntity(timestamp=ts, frame_id=WORLD, id=f"trail/{i}", lines=[LinePrimitive(
+                type=LinePrimitiveLineType.LineStrip, points=list(tr), thickness=0.15 * s, color=robot_color(i, 0.7))])
+                for i, tr in enumerate(self.trails) if len(tr) > 1]
+            out.append(("/scene/trails", SceneUpdate(entities=trails)))
+        out.append(("/scene/reference", self._reference(t, ts, messages.get("/fleet/reference"))))
+        if self.observers:
+            out.append(("/scene/estimates", self._estimates(ts, records, x)))
+        out.append(("/scene/graph", self._graph(ts, x, links, topology)))
+        if self.unicycle:
+            out += self._unicycle(t, ts, records)
+        self.frames += 1
+        return out
+
+    def _reference(self, t: float, ts: Timestamp, ref: Mapping[str, Any] | None) -> SceneUpdate:
+        s = self.scale
+        if ref is None:
+            return SceneUpdate(entities=[])
+        c = np.asarray(ref["sigma1_d"], dtype=float)
+        d = np.asarray(ref["desired_positions"], dtype=float).reshape(self.n, self.dims)
+        balls = [SpherePrimitive(pose=_pose(p), size=Vector3(x=0.7 * s, y=0.7 * s, z=0.7 * s),
+                                 color=Color(r=0.2, g=0.2, b=0.2, a=0.25)) for p in d if np.isfinite(p).all()]
+        ring = [_p3(p) for p in d if np.isfinite(p).all()]
+        ents = [SceneEntity(timestamp=ts, frame_id=WORLD, id="formation_desired", spheres=balls, lines=[LinePrimitive(
+            type=LinePrimitiveLineType.LineLoop, points=ring, thickness=0.1 * s, color=Color(r=0.2, g=0.2, b=0.2, a=0.4))],
+            texts=[TextPrimitive(pose=_pose(c, None, 0.0 if self.dims > 2 else 2 * s), text="desired",
+                                 billboard=True, font_size=11, scale_invariant=True,
+                                 color=Color(r=0.3, g=0.3, b=0.3, a=0.8))])]
+        if np.isfinite(c).all():
+            ents.append(SceneEntity(timestamp=ts, frame_id=WORLD, id="centroid_desired", cubes=[CubePrimitive(
+                pose=_pose(c), size=Vector3(x=0.6 * s, y=0.6 * s, z=0.6 * s), color=Color(r=0.1, g=0.1, b=0.1, a=0.8))]))
+        return SceneUpdate(entities=ents)
+
+    def _estimates(self, ts: Timestamp, records: Sequence[Mapping[str, Any] | None], x: np.ndarray) -> SceneUpdate:
+        s = self.scale
+        ents = []
+        for o in self.observers:
+            rec = records[o] if o < len(records) else None
+            est = None if rec is None or rec.get("down") else rec.get("estimate")
+            if est is None and rec is not None and not rec.get("down") and _finite(rec.get("own_estimate")):
+                est = [np.nan] * (self.n * self.dims)  # record.estimates: own: its belief about itself only
+                est[o * self.dims:(o + 1) * self.dims] = list(rec["own_estimate"])
+            if est is None or len(est) != self.n * self.dims:
+                ents.append(SceneEntity(timestamp=ts, frame_id=WORLD, id=f"estimate/{o}"))  # nothing known now
+                continue
+            xh = np.asarray([np.nan if v is None else v for v in est], dtype=float).reshape(self.n, self.dims)
+            balls, lines, line_colors = [], [], []
+            for j in range(self.n):
+                if not np.isfinite(xh[j]).all():
+                    continue
+                balls.append(SpherePrimitive(pose=_pose(xh[j]), size=Vector3(x=0.6 * s, y=0.6 * s, z=0.6 * s),
+                                             color=robot_color(j, 0.3)))
+                if np.isfinite(x[j]).all():
+                    lines += [_p3(xh[j]), _p3(x[j])]
+                    line_colors += [robot_color(o, 0.8), robot_color(o, 0.8)]
+            ent = SceneEntity(timestamp=ts, frame_id=WORLD, id=f"estimate/{o}", spheres=balls,
+                              lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, points=lines,
+                                                   thickness=0.05 * s, colors=line_colors)] if lines else None,
+                              texts=[TextPrimitive(pose=_pose(xh[o], None, 0.0 if self.dims > 2 else 1.5 * s),
+                                                   text=f"{o}'s view", billboard=True, font_size=10,
+                                                   scale_invariant=True, color=robot_color(o, 0.8))]
+                              if np.isfinite(xh[o]).all() else None)
+            ents.append(ent)
+        return SceneUpdate(entities=ents)
+
+    def _graph(self, ts: Timestamp, x: np.ndarray, links: Sequence[Mapping[str, Any] | None],
+               topology: Mapping[str, Any]) -> SceneUpdate:
+        s = self.scale
+        used_age: dict[tuple[int, int], float] = {}
+        for i, link in enumerate(links):
+            if link is None:
+                continue
+            for j, age in zip(link.get("used", []), link.get("ages", []), strict=False):
+                used_age[(int(j), i)] = float(age)
+        force_pts, used_pts, used_cols, miss_pts, crosses = [], [], [], [], []
+        for j, i in topology.get("edges", []):
+            j, i = int(j), int(i)
+            if not (np.isfinite(x[j]).all() and np.isfinite(x[i]).all()):
+                continue
+            a, b = x[j], x[i]
+            # j -> i drawn from j to just short of i, a little to the side: both directions show
+            d = b - a
+            norm = float(np.linalg.norm(d[:2])) or 1.0
+            side = np.zeros_like(a)
+            side[0], side[1] = -d[1] / norm * 0.15 * s, d[0] / norm * 0.15 * s
+            p, q = a + side, a + side + 0.85 * d
+            force_pts += [_p3(p), _p3(q)]
+            if (j, i) in used_age:
+                c = age_color(used_age[(j, i)], self.max_age)
+                used_pts += [_p3(p), _p3(q)]
+                used_cols += [c, c]
+            else:
+                miss_pts += [_p3(p), _p3(q)]
+                m = a + side + 0.5 * d
+                crosses.append(CubePrimitive(pose=_pose(m, math.pi / 4), size=Vector3(x=0.4 * s, y=0.4 * s, z=0.05 * s),
+                                             color=Color(r=0.85, g=0.05, b=0.05, a=0.9)))
+        lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, points=force_pts, thickness=0.04 * s,
+                               color=Color(r=0.5, g=0.5, b=0.5, a=0.5))] if force_pts else []
+        if used_pts:
+            lines.append(LinePrimitive(type=LinePrimitiveLineType.LineList, points=used_pts, thickness=0.09 * s,
+                                       colors=used_cols))
+        if miss_pts:
+            lines.append(LinePrimitive(type=LinePrimitiveLineType.LineList, points=miss_pts, thickness=0.07 * s,
+                                       color=Color(r=0.85, g=0.05, b=0.05, a=0.8)))
+        return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id=WORLD, id="graph", lines=lines or None,
+                                                 cubes=crosses or None)])
+
+    def _unicycle(self, t: float, ts: Timestamp, records: Sequence[Mapping[str, Any] | None]) -> list[tuple[str, Any]]:
+        from robots.plants.laser import URG04LX
+
+        out: list[tuple[str, Any]] = []
+        ents = []
+        s = self.scale
+        for i, rec in enumerate(records):
+            plant = rec.get("plant") if rec is not None else None
+            if not isinstance(plant, Mapping):
+                continue
+            est, cov = plant.get("est_pose"), plant.get("est_cov_diag")
+            if _finite(est) and _finite(cov):
+                sx, sy = 3 * math.sqrt(max(0.0, cov[0])), 3 * math.sqrt(max(0.0, cov[1]))
+                ring = [Point3(x=est[0] + sx * math.cos(a), y=est[1] + sy * math.sin(a), z=0.0)
+                        for a in np.linspace(0, 2 * math.pi, 25)]
+                ents.append(SceneEntity(timestamp=ts, frame_id=WORLD, id=f"ekf/{i}", lines=[LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip, points=ring, thickness=0.04 * s, color=robot_color(i, 0.9))],
+                    arrows=[ArrowPrimitive(pose=_pose(est[:2], est[2]), shaft_length=0.8 * s, shaft_diameter=0.12 * s,
+                                           head_length=0.4 * s, head_diameter=0.35 * s, color=robot_color(i, 0.45))]))
+            scan = plant.get("scan")
+            if scan:
+                every = int(plant.get("scan_every") or 1)
+                ang = URG04LX.angles[::every][: len(scan)]
+                at = plant.get("scan_pose") or plant.get("true_pose")
+                if at is None or len(ang) < 2:
+                    continue
+                ranges = [float("inf") if r is None else float(r) for r in scan]
+                out.append((f"/robot/{i}/scan", LaserScan(
+                    timestamp=ts, frame_id=WORLD, pose=_pose(at[:2], at[2]), start_angle=float(ang[0]),
+                    end_angle=float(ang[-1]), ranges=ranges)))
+        if ents:
+            out.append(("/scene/covariance", SceneUpdate(entities=ents)))
+        return out
+
+    def event(self, t: float, event: Mapping[str, Any]) -> list[tuple[str, Any]]:
+        robot = event.get("robot")
+        name = "fleet" if robot is None else f"robot {robot}"
+        return [("/scene/events", Log(timestamp=_stamp(t), level=LogLevel.Warning, message=str(event.get("detail", "")),
+                                      name=f"{name}: {event.get('kind', '')}", file="", line=0))]
+
