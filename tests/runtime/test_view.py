@@ -1,0 +1,275 @@
+"""The fleet in Foxglove: the scene recorded in run.mcap, the live server, fleet view.
+
+The recording test decodes every message of every protobuf channel of a run's MCAP
+against the schema the file declares for it (google.protobuf, unknown fields refused).
+The live tests speak the Foxglove WebSocket protocol with the small client of
+tests/runtime/fgclient.py to a real ``fleet run --view`` and ``fleet view`` on loopback,
+and check the poses they are served against the run's own recording. Waits are on
+events (lines printed, messages received) with timeouts; processes are killed by PID.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from robots.app import FormationApp
+from robots.mission import parse
+from runtime.merge import EVENTS_TOPIC, TOPOLOGY_TOPIC, link_topic
+from runtime.runs import read_messages
+from runtime.sim import simulate
+from runtime.view import LiveServer, encode_items
+from tests.conftest import CONFIGS
+from tests.runtime.fgclient import FoxgloveClient, decode_strict, message_class
+from tests.runtime.fleetproc import fleet_process, wait_until
+
+SCENE_SCHEMAS = {"foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PoseInFrame"}
+
+
+def _mission(tmp_path: Path, config: str, name: str, **over: Any) -> Path:
+    raw = yaml.safe_load((CONFIGS / config).read_text())
+    raw.update({"name": name, **over})
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    return p
+
+
+def mcap_channels(path: Path) -> tuple[dict[str, tuple[str, str, str, bytes]], dict[str, list[tuple[int, bytes]]]]:
+    """topic -> (message encoding, schema name, schema encoding, schema data); topic -> [(log time, data)]."""
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Schema] = {}
+    chans: dict[int, Channel] = {}
+    out: dict[str, tuple[str, str, str, bytes]] = {}
+    msgs: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+    with open(path, "rb") as f:
+        for r in StreamReader(f).records:
+            if isinstance(r, Schema):
+                schemas[r.id] = r
+            elif isinstance(r, Channel):
+                chans[r.id] = r
+                s = schemas[r.schema_id]
+                out[r.topic] = (r.message_encoding, s.name, s.encoding, bytes(s.data))
+            elif isinstance(r, Message):
+                msgs[chans[r.channel_id].topic].append((r.log_time, bytes(r.data)))
+    return out, msgs
+
+
+def states(run_dir: Path, n: int) -> dict[int, dict[int, list[float]]]:
+    """robot -> log time [ns] -> recorded true position."""
+    out: dict[int, dict[int, list[float]]] = {i: {} for i in range(n)}
+    for topic, t, msg in read_messages(run_dir / "run.mcap", topics=[f"/robot/{i}/state" for i in range(n)]):
+        out[int(topic.split("/")[2])][round(t * 1e9)] = msg["true_position"]
+    return out
+
+
+@pytest.fixture(scope="module")
+def unicycle_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    tmp = tmp_path_factory.mktemp("uni")
+    path = _mission(tmp, "experiment1_unicycle.yaml", "uni-view", duration=12.0,
+                    faults=[{"at": 3.0, "kind": "kill", "robot": 2}])
+    mission = parse(yaml.safe_load(path.read_text()))
+    simulate(FormationApp(), mission, tmp / "run", progress=False)
+    return tmp / "run"
+
+
+def test_recorded_scene_validates_against_its_declared_schemas(unicycle_run: Path) -> None:
+    """Every protobuf message of run.mcap decodes strictly against the schema its channel declares;
+    the JSON channels are those of a run without a view; poses match the recorded states."""
+    chans, msgs = mcap_channels(unicycle_run / "run.mcap")
+    n = 5
+    proto = {t: c for t, c in chans.items() if c[0] == "protobuf"}
+    names = {c[1] for c in proto.values()}
+    assert SCENE_SCHEMAS | {"foxglove.LaserScan", "foxglove.Log"} <= names
+    assert all(c[2] == "protobuf" for c in proto.values())
+    decoded: dict[str, list[Any]] = {}
+    for topic, (_enc, name, _senc, data) in proto.items():
+        cls = message_class(name, data)
+        decoded[topic] = [decode_strict(cls, payload) for _stamp, payload in msgs[topic]]
+        assert decoded[topic], topic
+    json_topics = {t for t, c in chans.items() if c[0] == "json"}
+    expected = set(FormationApp().channels(parse(yaml.safe_load(
+        (CONFIGS / "experiment1_unicycle.yaml").read_text())))) | {link_topic(i) for i in range(n)}
+    assert json_topics == expected | {EVENTS_TOPIC, TOPOLOGY_TOPIC}
+    assert all(chans[t][1] != "foxglove.SceneUpdate" for t in json_topics)
+    # the poses are the recorded true poses, tick by tick
+    truth = states(unicycle_run, n)
+    for i in range(n):
+        poses = [(stamp, decode_strict(message_class(chans[f"/robot/{i}/pose"][1], chans[f"/robot/{i}/pose"][3]), d))
+                 for stamp, d in msgs[f"/robot/{i}/pose"]]
+        assert len(poses) == 41  # 12 s / 0.3 s + 1 ticks, a robot down is drawn where it was
+        for stamp, pose in poses:
+            if stamp in truth[i]:
+                assert [pose.pose.position.x, pose.pose.position.y] == pytest.approx(truth[i][stamp], abs=1e-12)
+    assert len(truth[2]) < 41  # robot 2 was killed at 3 s: no state, yet still a pose (greyed)
+    # the kill is a Log message; robot 2 drawn as down after it
+    logs = decoded["/scene/events"]
+    assert any("robot 2" in m.name and m.name.endswith("kill") for m in logs)
+    last = decoded["/scene/robots"][-1]
+    body2 = next(e for e in last.entities if e.id == "robot/2")
+    assert "down" in body2.texts[0].text
+    # walls, scans, EKF ellipses are there for the unicycle plant
+    assert decoded["/scene/arena"][0].entities[0].lines[0].points
+    scans = decoded["/robot/0/scan"]
+    assert scans
+    assert all(len(s.ranges) > 10 and s.end_angle > s.start_angle for s in scans)
+    assert decoded["/scene/covariance"][0].entities
+    # the graph: every tick, edges in force drawn
+    assert len(decoded["/scene/graph"]) == 41
+    assert decoded["/scene/graph"][5].entities[0].lines
+
+
+def test_offer_never_blocks_and_counts_what_it_drops() -> None:
+    """A stuck server thread (here: blocked on purpose inside its first frame) fills the bounded
+    queue; offer returns at once and counts every frame it could not queue."""
+    live = LiveServer(0, queue_size=2)
+    inside, release = threading.Event(), threading.Event()
+    real_get = live._channels.get
+
+    def stuck(e: Any) -> Any:
+        inside.set()
+        release.wait(30)
+        return real_get(e)
+
+    live._channels.get = stuck  # type: ignore[method-assign]
+    frame = encode_items([("/x", {"a": 1})])
+    try:
+        assert live.offer(0.0, frame)
+        assert inside.wait(10), "the server thread never took the first frame"
+        results = [live.offer(0.1 * k, frame) for k in range(1, 8)]
+        assert results == [True, True] + [False] * 5
+        assert live.stats() == {"offered": 8, "sent": 0, "dropped": 5}
+    finally:
+        release.set()
+        live.close()
+    assert live.sent == 3  # the one it was stuck in, then the two queued
+    assert "5 dropped of 8" in live.summary()
+
+
+def _address(proc: Any, timeout: float) -> int:
+    found: list[int] = []
+
+    def printed() -> bool:
+        for line in proc.out:
+            m = re.search(r"view: ws://127\.0\.0\.1:(\d+)", line)
+            if m:
+                found.append(int(m.group(1)))
+                return True
+        return proc.popen.poll() is not None
+
+    wait_until(printed, timeout, "the view's address")
+    assert found, "".join(proc.out + proc.err)
+    return found[0]
+
+
+def _collect_poses(client: FoxgloveClient, n: int, until_closed: bool = True, limit: int | None = None
+                   ) -> dict[int, dict[int, tuple[float, float]]]:
+    got: dict[int, dict[int, tuple[float, float]]] = {i: {} for i in range(n)}
+    count = 0
+    try:
+        while limit is None or count < limit:
+            kind, value = client.next_event()
+            if kind != "message":
+                continue
+            ch, stamp, payload = value
+            m = client.decode(ch, payload)
+            if ch["topic"].endswith("/pose"):
+                got[int(ch["topic"].split("/")[2])][stamp] = (m.pose.position.x, m.pose.position.y)
+                count += 1
+    except ConnectionError:
+        if not until_closed:
+            raise
+    return got
+
+
+@pytest.mark.processes
+def test_fleet_run_view_serves_the_poses_it_records(tmp_path: Path) -> None:
+    """A client subscribed to a running fleet run --view receives every robot's pose, and each
+    pose is the one the run recorded for that robot and tick."""
+    path = _mission(tmp_path, "quick.yaml", "viewrun", duration=9.0)
+    out = tmp_path / "run"
+    with fleet_process(["run", str(path), "--out", str(out), "--no-progress", "--view", "0"]) as p:
+        port = _address(p, 60)
+        client = FoxgloveClient("127.0.0.1", port, timeout=60)
+        assert client.subprotocol in ("foxglove.sdk.v1", "foxglove.websocket.v1")
+        client.wait_for(lambda c: all(c.topic_channel(f"/robot/{i}/pose") for i in range(4)), 60,
+                        "the robots' pose channels")
+        assert client.server_info is not None
+        assert "time" in client.server_info["capabilities"]
+        client.subscribe([f"/robot/{i}/pose" for i in range(4)] + ["/scene/robots", "/fleet/metrics"])
+        got = _collect_poses(client, 4)  # until the run ends and the server goes
+        client.close()
+        assert p.wait(timeout=120) == 0, "".join(p.out + p.err)
+    assert any("frames served" in line for line in p.out), "".join(p.out)
+    truth = states(out, 4)
+    for i in range(4):
+        assert len(got[i]) >= 10, f"robot {i}: only {len(got[i])} poses served"
+        for stamp, xy in got[i].items():
+            assert stamp in truth[i]
+            assert list(xy) == pytest.approx(truth[i][stamp], abs=1e-12)
+    # the run's own recording carries the scene as well (written by the merge)
+    chans, _ = mcap_channels(out / "run.mcap")
+    assert chans["/scene/robots"][1] == "foxglove.SceneUpdate"
+
+
+@pytest.mark.processes
+def test_fleet_view_seeks_pauses_and_plays(unicycle_run: Path) -> None:
+    """fleet view serves run.mcap: a paused seek to t = 6 s sends the state at 6 s (the last pose of
+    every robot at or before it, as recorded); play at 10x then runs on to the end."""
+    truth = states(unicycle_run, 5)
+    with fleet_process(["view", str(unicycle_run), "--port", "0", "--paused"]) as p:
+        port = _address(p, 60)
+        client = FoxgloveClient("127.0.0.1", port, timeout=60)
+        client.wait_for(lambda c: c.topic_channel("/robot/0/pose") is not None, 30, "advertise")
+        info = client.server_info
+        assert info is not None
+        assert "playbackControl" in info["capabilities"]
+        assert info["dataEndTime"] == {"sec": 12, "nsec": 0}
+        client.subscribe([f"/robot/{i}/pose" for i in range(5)])
+        seek = 6_000_000_000
+        client.playback(False, 1.0, seek_ns=seek)
+        got = _collect_poses(client, 5, until_closed=False, limit=5)
+        for i in range(5):
+            assert list(got[i]) == [seek], got
+        for i in (0, 1, 3, 4):
+            assert list(got[i][seek]) == pytest.approx(truth[i][seek], abs=1e-12)
+        last2 = truth[2][max(truth[2])]  # robot 2, down since 3 s, is shown where it last was
+        assert list(got[2][seek]) == pytest.approx(last2, abs=1e-12)
+        client.playback(True, 10.0)
+        later = _collect_poses(client, 5, until_closed=False, limit=5 * 20)  # 6 s .. 12 s: 20 ticks each
+        stamps = sorted(later[0])
+        assert stamps[0] > seek
+        assert stamps[-1] == 12_000_000_000
+        assert len(stamps) == 20
+        for stamp, xy in later[0].items():
+            assert list(xy) == pytest.approx(truth[0][stamp], abs=1e-12)
+        client.close()
+    assert np.isfinite(list(later[0].values())).all()
+
+
+def test_view_on_a_port_in_use_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import socket
+
+    from runtime.cli import main
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        code = main(["sim", str(CONFIGS / "quick.yaml"), "--out", str(tmp_path / "q"), "--no-progress",
+                     "--view", str(port)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1
+    assert "--view-port" in err[0]
+    assert str(port) in err[0]
+    assert main(["view", str(tmp_path), "--port", "0"]) == 2
+    assert "no run.mcap" in capsys.readouterr().err
