@@ -134,6 +134,12 @@ class FormationApp:
 
         return FormationScene(mission, **options)
 
+    def animate(self, run_dir: Path, out: Path, fps: float = 10.0, every: int | None = None) -> tuple[Path, int]:
+        """``fleet plot --animate``: robots.animate (MP4 with ffmpeg, GIF otherwise)."""
+        from robots.animate import animate
+
+        return animate(run_dir, out, fps, every)
+
     def summarize(self, mission: Mission, run_dir: Path) -> dict[str, Any]:
         from robots import summary
 

@@ -505,6 +505,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise FleetError(f"{mcap}: no figure could be drawn (the recording holds none of their data)")
     for f in figs:
         _say(str(f))
+    if args.animate:
+        make = getattr(app, "animate", None)
+        if make is None:
+            raise FleetError(f"--animate: app {getattr(app, 'name', '?')!r} has no animation")
+        path, frames = make(run, out / "fleet", args.fps, args.every)
+        _say(f"{path} ({frames} frames at {args.fps:g} fps)")
     if warning is not None:
         print(f"fleet plot: warning: {warning}", file=sys.stderr, flush=True)
         return EXIT_FAIL
