@@ -364,7 +364,9 @@ class FormationScene:
                                            head_length=0.4 * s, head_diameter=0.35 * s, color=robot_color(i, 0.45))]))
             scan = plant.get("scan")
             if scan:
-                every = int(plant.get("scan_every") or 1)
+                # the recorded ranges are every k-th beam of the sensor (the plant's own stride
+                # times the recording's): k from their number, as robots.plots does
+                every = max(1, round(URG04LX.n_beams / len(scan)))
                 ang = URG04LX.angles[::every][: len(scan)]
                 at = plant.get("scan_pose") or plant.get("true_pose")
                 if at is None or len(ang) < 2:

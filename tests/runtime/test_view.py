@@ -121,6 +121,16 @@ def test_recorded_scene_validates_against_its_declared_schemas(unicycle_run: Pat
     scans = decoded["/robot/0/scan"]
     assert scans
     assert all(len(s.ranges) > 10 and s.end_angle > s.start_angle for s in scans)
+    from robots.arenas import ARENAS, segment_distance
+
+    walls = ARENAS["room1"].segments()
+    for s in scans:  # the beams land on the walls (and the other robots): angles and pose right
+        th = 2 * np.arctan2(s.pose.orientation.z, s.pose.orientation.w)
+        ang = np.linspace(s.start_angle, s.end_angle, len(s.ranges)) + th
+        r = np.asarray(s.ranges)
+        ok = np.isfinite(r)
+        pts = np.c_[s.pose.position.x + r[ok] * np.cos(ang[ok]), s.pose.position.y + r[ok] * np.sin(ang[ok])]
+        assert np.median(segment_distance(pts, walls).min(axis=1)) < 0.15
     assert decoded["/scene/covariance"][0].entities
     # the graph: every tick, edges in force drawn
     assert len(decoded["/scene/graph"]) == 41

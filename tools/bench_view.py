@@ -1,0 +1,118 @@
+"""Tick lateness of fleet run without the view, with it, and with a viewer that stops reading.
+
+    python tools/bench_view.py [--mission configs/experiment1.yaml] [--duration 60] [--speed 10]
+                               [--reps 2] [--out /tmp/bench_view]
+
+For each condition and repetition it runs ``fleet run`` on loopback and reads the robots' tick
+lateness from summary.json (``fleet.lateness_ms``: p50, p99, max over every robot's ticks)
+and, with ``--view``, the launcher's line ``view: N frames served, M dropped``:
+
+- ``none``: no view;
+- ``reading``: ``--view`` and a Foxglove WebSocket client subscribed to every channel, reading all;
+- ``stuck``: ``--view`` and a client subscribed to every channel that never reads again (its
+  socket buffers fill; the server's per-client backlog drops that client's oldest messages).
+
+Prints a markdown table (docs/benchmarks.md, section "Live view").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tests.runtime.fgclient import FoxgloveClient  # noqa: E402
+
+
+def _client(port: int, read: bool, stop: threading.Event, stats: dict[str, int]) -> None:
+    c = FoxgloveClient("127.0.0.1", port, timeout=120)
+    try:
+        c.wait_for(lambda cl: cl.topic_channel("/scene/robots") is not None, 120, "the scene")
+        end = time.monotonic() + 1.0  # the rest of the first frame's channels
+        c.wait_for(lambda cl: time.monotonic() > end, 5, "the first frame's channels")
+        c.subscribe(sorted(ch["topic"] for ch in c.channels.values()))
+        if not read:
+            stop.wait()  # subscribed, and never reads again
+            return
+        c.sock.settimeout(0.5)
+        while not stop.is_set():
+            try:
+                kind, _ = c.next_event()
+            except TimeoutError:
+                continue
+            except ConnectionError:
+                break
+            stats["messages"] = stats.get("messages", 0) + (kind == "message")
+    finally:
+        c.close()
+
+
+def run_once(mission: Path, out: Path, speed: float, mode: str) -> dict[str, Any]:
+    args = [sys.executable, "-m", "runtime", "run", str(mission), "--out", str(out), "--speed", str(speed),
+            "--no-progress"]
+    if mode != "none":
+        args += ["--view", "0"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    stop = threading.Event()
+    stats: dict[str, int] = {}
+    th = None
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        lines.append(line)
+        m = re.search(r"view: ws://127\.0\.0\.1:(\d+)", line)
+        if m and th is None:
+            th = threading.Thread(target=_client, args=(int(m.group(1)), mode == "reading", stop, stats), daemon=True)
+            th.start()
+    code = proc.wait()
+    stop.set()
+    if th is not None:
+        th.join(timeout=10)
+    summary = json.loads((out / "summary.json").read_text())
+    late = summary["fleet"]["lateness_ms"]
+    served = next((ln.strip() for ln in lines if "frames served" in ln), "")
+    return {"mode": mode, "exit": code, "p50": late["p50"], "p99": late["p99"], "max": late["max"],
+            "view": served.removeprefix("view: "), "client_messages": stats.get("messages")}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--mission", type=Path, default=ROOT / "configs" / "experiment1.yaml")
+    p.add_argument("--duration", type=float, default=60.0)
+    p.add_argument("--speed", type=float, default=10.0)
+    p.add_argument("--reps", type=int, default=2)
+    p.add_argument("--out", type=Path, default=Path("/tmp/bench_view"))
+    args = p.parse_args()
+    raw = yaml.safe_load(args.mission.read_text())
+    raw.update({"duration": args.duration, "name": "bench-view"})
+    args.out.mkdir(parents=True, exist_ok=True)
+    mission = args.out / "bench-view.yaml"
+    mission.write_text(yaml.safe_dump(raw))
+    rows = []
+    for rep in range(args.reps):
+        for mode in ("none", "reading", "stuck"):
+            r = run_once(mission, args.out / f"{mode}-{rep}", args.speed, mode)
+            rows.append(r)
+            print(json.dumps(r), file=sys.stderr, flush=True)
+    print(f"{raw['robots']['count']} robots, T = {raw['sample_time']} s, {args.duration:g} s at {args.speed:g}x "
+          f"(tick period {1e3 * raw['sample_time'] / args.speed:.0f} ms)\n")
+    print("| view | rep | exit | lateness p50 [ms] | p99 [ms] | max [ms] | frames (launcher) | messages read by the client |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for k, r in enumerate(rows):
+        print(f"| {r['mode']} | {k // 3 + 1} | {r['exit']} | {r['p50']:.2f} | {r['p99']:.2f} | {r['max']:.2f} | "
+              f"{r['view'] or '-'} | {r['client_messages'] if r['client_messages'] is not None else '-'} |")
+
+
+if __name__ == "__main__":
+    main()
