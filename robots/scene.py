@@ -68,9 +68,16 @@ _PALETTE = [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.1
             (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81)]
 
 
+_COLORS: dict[tuple[int, float], Color] = {}
+
+
 def robot_color(i: int, alpha: float = 1.0) -> Color:
-    r, g, b = _PALETTE[i % len(_PALETTE)]
-    return Color(r=r, g=g, b=b, a=alpha)
+    key = (i % len(_PALETTE), alpha)
+    c = _COLORS.get(key)
+    if c is None:
+        r, g, b = _PALETTE[key[0]]
+        c = _COLORS[key] = Color(r=r, g=g, b=b, a=alpha)
+    return c
 
 
 def age_color(age: float, max_age: float) -> Color:
@@ -84,8 +91,13 @@ def _stamp(t: float) -> Timestamp:
     return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
+_IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
 def _yaw(theta: float | None) -> Quaternion:
-    th = 0.0 if theta is None or not math.isfinite(theta) else float(theta)
+    if theta is None or not math.isfinite(theta) or theta == 0.0:
+        return _IDENTITY
+    th = float(theta)
     return Quaternion(x=0.0, y=0.0, z=math.sin(th / 2), w=math.cos(th / 2))
 
 
@@ -155,6 +167,8 @@ class FormationScene:
         self.unicycle = plant is not None and getattr(plant, "model", "") == "unicycle"
         self._path = self._centroid_path()
         self.scale = self._scale()
+        g = 0.6 * self.scale
+        self._ghost_size = Vector3(x=g, y=g, z=g)
 
     # -- static parts --------------------------------------------------------------------
 
@@ -283,14 +297,16 @@ class FormationScene:
                 continue
             xh = np.asarray([np.nan if v is None else v for v in est], dtype=float).reshape(self.n, self.dims)
             balls, lines, line_colors = [], [], []
-            for j in range(self.n):
-                if not np.isfinite(xh[j]).all():
-                    continue
-                balls.append(SpherePrimitive(pose=_pose(xh[j]), size=Vector3(x=0.6 * s, y=0.6 * s, z=0.6 * s),
-                                             color=robot_color(j, 0.3)))
-                if np.isfinite(x[j]).all():
+            size = self._ghost_size
+            ok = np.isfinite(xh).all(axis=1)
+            known = np.isfinite(x).all(axis=1)
+            err_color = robot_color(o, 0.8)
+            for j in np.flatnonzero(ok):
+                balls.append(SpherePrimitive(pose=Pose(position=_v3(xh[j]), orientation=_IDENTITY),
+                                             size=size, color=robot_color(int(j), 0.3)))
+                if known[j]:
                     lines += [_p3(xh[j]), _p3(x[j])]
-                    line_colors += [robot_color(o, 0.8), robot_color(o, 0.8)]
+                    line_colors += [err_color, err_color]
             ent = SceneEntity(timestamp=ts, frame_id=WORLD, id=f"estimate/{o}", spheres=balls,
                               lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, points=lines,
                                                    thickness=0.05 * s, colors=line_colors)] if lines else None,

@@ -32,6 +32,7 @@ import json
 import math
 import queue
 import struct
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -152,6 +153,9 @@ class SceneSink:
             self.error = f"scene at t = {t:.4g} s: {type(exc).__name__}: {exc}"
             if self.live is not None:
                 self.live.errors.append(self.error)
+            # said once, where the user sees it; the run and its JSON channels go on
+            print(f"fleet: warning: the scene stopped ({self.error}); the run's recording goes on without it",
+                  file=sys.stderr, flush=True)
 
     def _take(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
         if topic.startswith("/robot/"):

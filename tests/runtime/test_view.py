@@ -283,3 +283,27 @@ def test_view_on_a_port_in_use_is_one_line_exit_2(tmp_path: Path, capsys: pytest
     assert str(port) in err[0]
     assert main(["view", str(tmp_path), "--port", "0"]) == 2
     assert "no run.mcap" in capsys.readouterr().err
+
+
+def test_a_failing_scene_is_said_once_and_the_recording_goes_on(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    from runtime.recorder import Recorder
+    from runtime.view import SceneSink
+
+    class Broken:
+        def frame(self, *args: Any) -> list[Any]:
+            raise ValueError("no frame today")
+
+        def event(self, *args: Any) -> list[Any]:
+            return []
+
+    with Recorder(tmp_path / "r.mcap", {TOPOLOGY_TOPIC: {"type": "object"}}) as rec:
+        sink = SceneSink(Broken(), rec, n_robots=1, sample_time=0.5)
+        rec.sinks.append(sink)
+        for k in range(3):
+            rec.write(TOPOLOGY_TOPIC, 0.5 * k, {"t": 0.5 * k, "edges": [], "used": []})
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1
+    assert "the scene stopped (scene at t = 0 s: ValueError: no frame today)" in err[0]
+    assert sink.error is not None
+    assert [t for _topic, t, _m in read_messages(tmp_path / "r.mcap")] == [0.0, 0.5, 1.0]
