@@ -9,8 +9,9 @@ and, with ``--view``, the launcher's line ``view: N frames served, M dropped``:
 
 - ``none``: no view;
 - ``reading``: ``--view`` and a Foxglove WebSocket client subscribed to every channel, reading all;
-- ``stuck``: ``--view`` and a client subscribed to every channel that never reads again (its
-  socket buffers fill; the server's per-client backlog drops that client's oldest messages).
+- ``stuck``: ``--view`` and a client (16 KiB receive buffer) subscribed to every channel that
+  does not read while the fleet runs (its socket buffers fill; the server's per-client backlog
+  drops that client's oldest messages); after the run it reads what it was still sent.
 
 Prints a markdown table (docs/benchmarks.md, section "Live view").
 """
@@ -36,22 +37,23 @@ from tests.runtime.fgclient import FoxgloveClient  # noqa: E402
 
 
 def _client(port: int, read: bool, stop: threading.Event, stats: dict[str, int]) -> None:
-    c = FoxgloveClient("127.0.0.1", port, timeout=120)
+    c = FoxgloveClient("127.0.0.1", port, timeout=120, rcvbuf=None if read else 16384)
     try:
         c.wait_for(lambda cl: cl.topic_channel("/scene/robots") is not None, 120, "the scene")
         end = time.monotonic() + 1.0  # the rest of the first frame's channels
         c.wait_for(lambda cl: time.monotonic() > end, 5, "the first frame's channels")
         c.subscribe(sorted(ch["topic"] for ch in c.channels.values()))
         if not read:
-            stop.wait()  # subscribed, and never reads again
-            return
-        c.sock.settimeout(0.5)
-        while not stop.is_set():
+            stop.wait()  # subscribed, and not reading again while the fleet runs
+        c.sock.settimeout(0.5)  # reading (stuck: after the run, what the server still had for it)
+        while read and not stop.is_set() or not read:
             try:
                 kind, _ = c.next_event()
             except TimeoutError:
-                continue
-            except ConnectionError:
+                if read:
+                    continue
+                break
+            except (ConnectionError, OSError):
                 break
             stats["messages"] = stats.get("messages", 0) + (kind == "message")
     finally:
