@@ -150,11 +150,11 @@ class SceneSink:
         try:
             self._take(topic, t, message)
         except Exception as exc:  # the scene is a view: it never takes the recording down
-            self.error = f"scene at t = {t:.4g} s: {type(exc).__name__}: {exc}"
+            self.error = f"the scene stopped at t = {t:.4g} s: {type(exc).__name__}: {exc}"
             if self.live is not None:
                 self.live.errors.append(self.error)
             # said once, where the user sees it; the run and its JSON channels go on
-            print(f"fleet: warning: the scene stopped ({self.error}); the run's recording goes on without it",
+            print(f"fleet: warning: {self.error}; the run's recording goes on without it",
                   file=sys.stderr, flush=True)
 
     def _take(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
@@ -365,15 +365,15 @@ class LiveServer:
                     with contextlib.suppress(queue.Empty):
                         self._queue.get_nowait()
         self._thread.join(timeout=max(0.1, deadline - time.monotonic()))
-        with contextlib.suppress(Exception):
-            self.server.stop()
+        if not stop_server(self.server):
+            self.errors.append("a viewer that stopped reading held the server's shutdown; it was left behind")
 
     def summary(self) -> str:
         """One line: frames served and dropped, and the first error of the scene if any."""
         line = (f"view: {self.sent} frames served, {self.dropped} dropped of {self.offered} "
                 f"(the view was behind)" if self.dropped else f"view: {self.sent} frames served, none dropped")
         if self.errors:
-            line += f"; the view stopped showing part of the run: {self.errors[0]}"
+            line += "; " + "; ".join(self.errors[:2])
         return line
 
 
@@ -381,6 +381,24 @@ def _listener_base() -> type:
     from foxglove.websocket import ServerListener
 
     return ServerListener
+
+
+STOP_TIMEOUT_S = 2.0
+
+
+def stop_server(server: Any, timeout: float = STOP_TIMEOUT_S) -> bool:
+    """Stop an SDK server, waiting at most ``timeout`` s: its ``stop()`` waits for every client,
+    and a client that stopped reading would hold it for ever. False: left behind (a daemon
+    thread goes on trying; the process exits regardless)."""
+
+    def stop() -> None:
+        with contextlib.suppress(Exception):
+            server.stop()
+
+    th = threading.Thread(target=stop, name="fleet-view-stop", daemon=True)
+    th.start()
+    th.join(timeout)
+    return not th.is_alive()
 
 
 class _Subscribed(_listener_base()):  # type: ignore[misc]
@@ -491,7 +509,7 @@ class RunFollower:
                 self.step()
             except Exception as exc:  # the view must never take the run down: say it, go on
                 if len(self.errors) < 5:
-                    self.errors.append(f"following the recordings: {type(exc).__name__}: {exc}")
+                    self.errors.append(f"the view stopped following the recordings: {type(exc).__name__}: {exc}")
                     self.live.errors.append(self.errors[-1])
         with contextlib.suppress(Exception):
             self.step(final=True)
@@ -697,8 +715,7 @@ class Replay:
         self._stop.set()
 
     def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self.server.stop()
+        stop_server(self.server)
 
 
 class _Listener(_listener_base()):  # type: ignore[misc]

@@ -1,7 +1,7 @@
 """Tick lateness of fleet run without the view, with it, and with a viewer that stops reading.
 
     python tools/bench_view.py [--mission configs/experiment1.yaml] [--duration 60] [--speed 10]
-                               [--reps 2] [--out /tmp/bench_view]
+                               [--reps 2] [--robots N] [--out /tmp/bench_view]
 
 For each condition and repetition it runs ``fleet run`` on loopback and reads the robots' tick
 lateness from summary.json (``fleet.lateness_ms``: p50, p99, max over every robot's ticks)
@@ -94,10 +94,13 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=60.0)
     p.add_argument("--speed", type=float, default=10.0)
     p.add_argument("--reps", type=int, default=2)
+    p.add_argument("--robots", type=int, help="override robots.count (missions with generated initial positions)")
     p.add_argument("--out", type=Path, default=Path("/tmp/bench_view"))
     args = p.parse_args()
     raw = yaml.safe_load(args.mission.read_text())
     raw.update({"duration": args.duration, "name": "bench-view"})
+    if args.robots:
+        raw["robots"]["count"] = args.robots
     args.out.mkdir(parents=True, exist_ok=True)
     mission = args.out / "bench-view.yaml"
     mission.write_text(yaml.safe_dump(raw))

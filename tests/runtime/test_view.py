@@ -304,6 +304,42 @@ def test_a_failing_scene_is_said_once_and_the_recording_goes_on(tmp_path: Path,
             rec.write(TOPOLOGY_TOPIC, 0.5 * k, {"t": 0.5 * k, "edges": [], "used": []})
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1
-    assert "the scene stopped (scene at t = 0 s: ValueError: no frame today)" in err[0]
+    assert "warning: the scene stopped at t = 0 s: ValueError: no frame today; the run's recording goes on" in err[0]
     assert sink.error is not None
     assert [t for _topic, t, _m in read_messages(tmp_path / "r.mcap")] == [0.0, 0.5, 1.0]
+
+
+def test_a_viewer_that_stops_reading_does_not_hold_the_end_of_the_run() -> None:
+    """The SDK server's stop() waits for its clients, and one that stopped reading can hold it for a
+    long time (tools/bench_view.py saw more than 20 s). Here stop() is held until the test lets it
+    go: close() must return anyway and say so; offer never blocked meanwhile."""
+    live = LiveServer(0, queue_size=64)
+    frame = encode_items([("/big", {"data": "x" * 20000})])
+    client = FoxgloveClient("127.0.0.1", live.port, rcvbuf=4096)  # subscribed, never reads again
+    real, entered, release = live.server, threading.Event(), threading.Event()
+
+    class Held:
+        def __getattr__(self, name: str) -> Any:
+            return getattr(real, name)
+
+        def stop(self) -> None:
+            entered.set()
+            release.wait()
+            real.stop()
+
+    try:
+        live.offer(0.0, frame)
+        client.wait_for(lambda c: c.topic_channel("/big") is not None, 30, "the channel")
+        client.subscribe(["/big"])
+        assert all(live.offer(0.1 * k, frame) or True for k in range(1, 500))
+        live.server = Held()
+        done = threading.Thread(target=live.close)
+        done.start()
+        assert entered.wait(60)
+        done.join(60)
+        assert not done.is_alive(), "close() waited for the server's stop"
+        assert live.errors == ["a viewer that stopped reading held the server's shutdown; it was left behind"]
+        assert live.dropped + live.sent == live.offered == 500
+    finally:
+        release.set()
+        client.close()
