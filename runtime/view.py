@@ -43,7 +43,7 @@ from typing import Any, Protocol
 from runtime.errors import FleetError
 from runtime.recorder import Recorder, encode
 
-__all__ = ["DEFAULT_PORT", "Encoded", "LiveServer", "Replay", "RunFollower", "SceneBuilder", "SceneSink", "attach_scene",
+__all__ = ["DEFAULT_PORT", "Encoded", "LiveServer", "Replay", "RunFollower", "SceneBuilder", "SceneSink", "attach_scene", "scene_every",
            "encode_items", "scene_builder"]
 
 DEFAULT_PORT = 8765
@@ -131,8 +131,10 @@ class SceneSink:
 
     def __init__(self, builder: SceneBuilder, recorder: Recorder | None = None, live: LiveServer | None = None,
                  json_schemas: Mapping[str, Mapping[str, Any]] | None = None, n_robots: int = 0,
-                 sample_time: float = 1.0, pace: Callable[[float], None] | None = None) -> None:
+                 sample_time: float = 1.0, pace: Callable[[float], None] | None = None,
+                 every: int | None = None) -> None:
         self.builder, self.recorder, self.live = builder, recorder, live
+        self.every = scene_every(n_robots) if every is None else max(1, int(every))
         self.json_schemas = dict(json_schemas or {})
         self.n = n_robots
         self.T = sample_time
@@ -175,6 +177,15 @@ class SceneSink:
             self.fleet[topic] = message
 
     def _tick(self, t: float, topology: Mapping[str, Any]) -> None:
+        k = round(t / self.T)
+        if k % self.every:  # a large fleet: the scene of every `every`-th tick only
+            self.last.update(self.states)
+            self.states, self.fleet = {}, {}
+            for old in [kk for kk in self.links if kk <= k]:
+                del self.links[old]
+            if self.pace is not None:
+                self.pace(t)
+            return
         n = max(self.n, 1 + max([*self.states, *self.last], default=-1))
         records: list[Mapping[str, Any] | None] = []
         for i in range(n):
@@ -184,7 +195,6 @@ class SceneSink:
             elif i in self.last:
                 rec = {**self.last[i], "down": True}
             records.append(rec)
-        k = round(t / self.T)
         for old in [kk for kk in self.links if kk < k]:
             del self.links[old]
         got = self.links.pop(k, {})
@@ -210,6 +220,15 @@ class SceneSink:
                 rec.write_encoded(e.topic, max(0.0, t), e.data)
         if self.live is not None:
             self.live.offer(t, scene + (live or []))
+
+
+SCENE_ROBOTS_PER_TICK = 10
+"""The scene of a fleet of N robots is built every ``round(N / 10)`` ticks (every tick up to 14
+robots): its cost grows with N, and ``fleet sim`` builds it on its loop."""
+
+
+def scene_every(n_robots: int) -> int:
+    return max(1, round(n_robots / SCENE_ROBOTS_PER_TICK))
 
 
 def attach_scene(app: Any, mission: Any, recorder: Recorder, channels: Mapping[str, Mapping[str, Any]], *,

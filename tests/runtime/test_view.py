@@ -343,3 +343,18 @@ def test_a_viewer_that_stops_reading_does_not_hold_the_end_of_the_run() -> None:
     finally:
         release.set()
         client.close()
+
+
+def test_a_large_fleet_keeps_the_scene_of_every_kth_tick(tmp_path: Path) -> None:
+    """Building the scene costs in proportion to N: a fleet of 30 robots keeps it every 3rd tick
+    (runtime.view.scene_every), every tick up to 14 robots; the JSON channels keep every tick."""
+    from runtime.view import scene_every
+
+    assert [scene_every(n) for n in (1, 5, 14, 15, 30, 100)] == [1, 1, 1, 2, 3, 10]
+    raw = yaml.safe_load((CONFIGS / "fleet100.yaml").read_text())
+    raw["robots"]["count"] = 30
+    raw.update({"duration": 6.0, "name": "f30"})
+    simulate(FormationApp(), parse(raw), tmp_path / "run", progress=False, summarize=False)
+    _chans, msgs = mcap_channels(tmp_path / "run" / "run.mcap")
+    assert [s for s, _ in msgs["/scene/robots"]] == [round(k * 0.3e9) for k in range(0, 21, 3)]
+    assert len(msgs["/fleet/metrics"]) == 21
