@@ -1,4 +1,4 @@
-"""A small client of the Foxglove WebSocket protocol (subprotocol ``foxglove.websocket.v1``) for tests.
+"""A small client of the Foxglove WebSocket protocol (``foxglove.websocket.v1``, offered with ``foxglove.sdk.v1``) for tests.
 
 Hand-written on a plain socket (RFC 6455: handshake, masked client frames, server frames of
 any length, ping answered): it reads ``serverInfo`` and ``advertise``, subscribes, and
