@@ -163,14 +163,17 @@ def _start_view(args: argparse.Namespace, what: str) -> Any:
     return live
 
 
-def _view_options(args: argparse.Namespace) -> dict[str, Any]:
+def _view_options(args: argparse.Namespace, n_robots: int) -> dict[str, Any]:
     who = args.view_estimates
     if who is None or who in ("all", "none"):
         return {"estimates": who}
     try:
-        return {"estimates": int(who)}
+        robot = int(who)
     except ValueError:
         raise FleetError(f"--view-estimates: expected all, none or a robot id, got {who!r}") from None
+    if not 0 <= robot < n_robots:
+        raise FleetError(f"--view-estimates: no robot {robot} in a fleet of {n_robots} (0..{n_robots - 1})")
+    return {"estimates": robot}
 
 
 def _security_args(p: argparse.ArgumentParser, *, router: bool = False) -> None:
@@ -242,7 +245,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     run_dir = rundir.new_run_dir(mission.name, args.out)  # locked until the end of this command
     try:
         rundir.check_free_space(run_dir, mission)
-        view_opts = _view_options(args)
+        view_opts = _view_options(args, mission.n_robots)
         live = _start_view(args, f"fleet sim {mission.name}")
         pace = args.pace if args.pace is not None else (1.0 if live is not None else 0.0)
         try:
@@ -317,7 +320,7 @@ def _check_local_robots(args: argparse.Namespace) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     _check_local_robots(args)
-    view_opts = _view_options(args)
+    view_opts = _view_options(args, missionfile.load(args.mission)[1].n_robots)
     live = _start_view(args, f"fleet run {args.mission.stem}")
     try:
         result = _launch(args, live, view_opts)

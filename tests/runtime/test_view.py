@@ -283,6 +283,12 @@ def test_view_on_a_port_in_use_is_one_line_exit_2(tmp_path: Path, capsys: pytest
     assert str(port) in err[0]
     assert main(["view", str(tmp_path), "--port", "0"]) == 2
     assert "no run.mcap" in capsys.readouterr().err
+    for cmd in ("sim", "run"):  # before anything starts
+        assert main([cmd, str(CONFIGS / "quick.yaml"), "--out", str(tmp_path / cmd), "--view", "0",
+                     "--view-estimates", "4"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"fleet {cmd}: error: --view-estimates: no robot 4 in a fleet of 4 (0..3)"]
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_failing_scene_is_said_once_and_the_recording_goes_on(tmp_path: Path,
