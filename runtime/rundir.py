@@ -41,14 +41,17 @@ LOCK_NAME = ".lock"
 FINISHED = ("run.mcap", "summary.json")
 """Files whose presence means the directory already holds a run."""
 
-RUN_BYTES_PER_ROBOT_TICK = 2000
+RUN_BYTES_PER_ROBOT_TICK = 6500
 """``run.mcap`` bytes per robot per tick, an upper bound over the bundled missions, with room
 for the fields records gain.
 
 Measured as ``run.mcap`` size / (ticks x robots) of ``fleet sim``: quick 985,
 experiment1 1008, experiment2 982, fleet100 752, experiment1_unicycle 1561 (the
 unicycles record their laser and EKF too; 1614 once records carry ``u_applied``);
-``fleet run`` writes the same ``run.mcap`` (quick 1004, experiment1_unicycle 1580)."""
+``fleet run`` writes the same ``run.mcap`` (quick 1004, experiment1_unicycle 1580).
+With the scene in Foxglove's schemas beside the JSON channels (docs/view.md): quick 3087,
+experiment1 3748, experiment2 3838, helix3d 4418, experiment1_unicycle 5182,
+experiment2_unicycle 5282, fleet100 885 (its scene every 10th tick)."""
 
 RECORDING_BYTES_PER_ROBOT_TICK = 1800
 """``robots/robot-<i>.mcap`` bytes per tick under ``fleet run`` (each agent's own
