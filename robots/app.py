@@ -138,6 +138,18 @@ class FormationApp:
         }
         return out
 
+    def scene(self, mission: Mission, **options: Any) -> Any:
+        """The fleet as a Foxglove scene (``fleet sim/run --view``, ``run.mcap``): robots.scene."""
+        from robots.scene import FormationScene
+
+        return FormationScene(mission, **options)
+
+    def animate(self, run_dir: Path, out: Path, fps: float = 10.0, every: int | None = None) -> tuple[Path, int]:
+        """``fleet plot --animate``: robots.animate (MP4 with ffmpeg, GIF otherwise)."""
+        from robots.animate import animate
+
+        return animate(run_dir, out, fps, every)
+
     def summarize(self, mission: Mission, run_dir: Path) -> dict[str, Any]:
         from robots import summary
 

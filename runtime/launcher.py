@@ -77,6 +77,10 @@ class RunConfig:
     fleet_key_file: Path | None = None
     """Where the key came from; children get the same file, or inherit $FLEET_KEY."""
     echo: TextIO | None = None
+    view: Any = None
+    """A :class:`runtime.view.LiveServer`: the launcher follows the robots' recordings and shows
+    the fleet on it (``fleet run --view``)."""
+    view_options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -186,6 +190,7 @@ class Launcher:
         self.events: list[str] = []
         self.timing: dict[str, float] = {}
         self.hubproc: Any = None
+        self.follower: Any = None  # fleet run --view: the live view reading the recordings
         self.hub_events: list[dict[str, Any]] = []  # hub lost / replaced / back, launcher stalls
         self.hub_down_s = 0.0  # wall time the launcher's session had no hub, in total
         self.lost_robots: dict[int, float] = {}  # robot -> mission time it was lost (not by a fault)
@@ -312,7 +317,17 @@ class Launcher:
                  f"hub {endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
         self.started = True
         self.timing["start_unix_ns"] = start.t0_unix_ns
-        return await self._supervise(start)
+        if self.cfg.view is not None:  # off the robots' processes: it reads their recordings
+            from runtime.view import RunFollower
+
+            self.follower = RunFollower(self.app, m, run_dir, self.cfg.view,
+                                        events=lambda: sorted(self.fault_events + self.hub_events,
+                                                              key=lambda e: e["t"]), **self.cfg.view_options)
+        try:
+            return await self._supervise(start)
+        finally:
+            if self.follower is not None:
+                self.follower.close()
 
     def _spawn(self, i: int, mission_file: Path, endpoint: str, run_dir: Path, restart: int = 0,
                standby: bool = False) -> None:

@@ -36,6 +36,7 @@ from runtime.merge import (
 from runtime.progress import LazyProgress
 from runtime.recorder import Recorder, RecordingError
 from runtime.transport.memory import MemoryBus
+from runtime.view import attach_scene, wall_pacer
 from runtime.world import TruthBoard
 
 
@@ -189,8 +190,12 @@ class _Fleet:
 
 
 def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | None = None,
-             summarize: bool = True) -> SimResult:
-    """Run ``mission`` to its end, write its run directory, return its summary."""
+             summarize: bool = True, live: Any = None, pace: float = 0.0,
+             view_options: dict[str, Any] | None = None) -> SimResult:
+    """Run ``mission`` to its end, write its run directory, return its summary.
+
+    ``live``: a :class:`runtime.view.LiveServer` to show the run on; ``pace``: mission seconds
+    per wall second (0: as fast as it goes)."""
     t_wall = time.perf_counter()
     run_dir.mkdir(parents=True, exist_ok=True)
     rundir.write_mission(run_dir, mission.resolved())
@@ -199,6 +204,7 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     channels = runtime_channels(app, mission)
     with Recorder(run_dir / "run.mcap", channels) as rec, \
             LazyProgress(spec.timing.duration, f"sim {mission.name}", enabled=progress) as bar:
+        attach_scene(app, mission, rec, channels, live=live, pace=wall_pacer(pace), **(view_options or {}))  # the scene in run.mcap
         rec.add_metadata("run", {"mode": "sim", "mission": mission.name, "fleet": mission.fleet,
                                  "seed": str(mission.seed)})
         for f in spec.robot_faults.faults:
