@@ -12,7 +12,9 @@ after it. What counts:
   ``tx-N``) once per process, on the first session, and reuses them for every later
   session, so they are process-wide, not a test's: opening a router and a client and
   closing both leaves exactly those (measured: 3 ``net``, 2 ``acc``, 2 ``app``, 2 ``rx``,
-  1 ``tx``);
+  1 ``tx``). foxglove-sdk (the live view) likewise keeps one tokio runtime per process
+  (2 ``tokio-rt-worker`` threads, measured the same after 1 and after 3 servers started
+  and stopped);
 - Python's and Dask's own process-wide helpers are not a test's either: the
   multiprocessing resource tracker (a child process) and distributed's offload thread;
 - **asyncio tasks**: tasks still pending when an event loop run by ``asyncio.Runner``
@@ -36,8 +38,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-ZENOH_POOL = re.compile(r"^(acc|app|net|rx|tx)-\d+$")
-"""Names of Zenoh's process-wide runtime threads."""
+ZENOH_POOL = re.compile(r"^((acc|app|net|rx|tx)-\d+|tokio-rt-worker)$")
+"""Names of the process-wide native runtime threads: Zenoh's pools and foxglove-sdk's tokio runtime."""
 PROCESS_WIDE_THREADS = re.compile(r"^Dask-Offload_\d+$")
 """Python threads of process-wide pools: distributed's offload executor (one thread,
 module-level, started on its first use and never stopped)."""
