@@ -17,7 +17,8 @@ the style of section 7 of Antonelli et al.:
 
 Every time plot leaves a gap where a robot was down (a kill until its restart, or
 samples more than one sample time apart: :func:`gapped`) and marks the run's events
-(:func:`run_events`): kills, restarts, stalls and blocks from ``/faults/events``,
+(:func:`run_events`): kills, restarts, stalls, blocks and deviations (bias, slip,
+map_offset) from ``/faults/events``,
 topology switches from the mission's topology schedule, and formation switches and
 blends from its formation schedule. ``paths.png`` draws the arena's walls when the
 plant has one. Legends name every robot (in columns for large fleets).
@@ -28,6 +29,7 @@ global pyplot state and the user's backend are never touched.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -143,9 +145,10 @@ def _int_or(value: Any, fallback: int) -> int:
 class Event:
     """Something that happened in a run, drawn on every time plot.
 
-    kind: ``kill`` | ``restart`` | ``stall`` | ``block`` | ``topology`` | ``formation``
-    (and any other kind recorded on ``/faults/events``); t: when [s]; end: when an
-    interval event (a stall, a block, a formation blend) ends [s], else None; robot:
+    kind: ``kill`` | ``restart`` | ``stall`` | ``block`` | ``bias`` | ``slip`` |
+    ``map_offset`` | ``topology`` | ``formation`` (and any other kind recorded on
+    ``/faults/events``); t: when [s]; end: when an interval event (a stall, a block, a
+    deviation, a formation blend) ends [s], else None; robot:
     the robot concerned, None for the whole fleet; label: what the legend says.
     """
 
@@ -162,6 +165,9 @@ _EVENT_STYLE = {
     "restart": ("tab:green", "-"),
     "stall": ("tab:orange", "-"),
     "block": ("tab:brown", "-"),
+    "bias": ("tab:olive", "-"),
+    "slip": ("tab:cyan", "-"),
+    "map_offset": ("tab:pink", "-"),
     "topology": ("0.45", ":"),
     "formation": ("tab:purple", "--"),
 }
@@ -170,10 +176,15 @@ _EVENT_NAMES = {
     "restart": "robot restarted",
     "stall": "robot stalled",
     "block": "robot blocked",
+    "bias": "robot biased",
+    "slip": "robot slipping",
+    "map_offset": "robot on a shifted map",
     "topology": "topology switch",
     "formation": "formation switch / blend",
 }
 _TIME_EPS = 1e-9
+_WINDOWED = ("stall", "block", "bias", "slip", "map_offset")
+"""Faults that last a while: drawn as a band to their ``<kind>_end`` event (or their window's end)."""
 
 
 def _schedule_events(mission: Any) -> list[Event]:
@@ -209,14 +220,15 @@ def _raw_schedule_events(raw: Mapping[str, Any]) -> list[Event]:
 
 def run_events(run: Run) -> list[Event]:
     """The events of a run, in time order: the robot faults recorded on ``/faults/events``
-    (a stall or block lasts its fault's ``duration`` from the mission), the topology
-    switches and the formation switches and blends of the mission's schedules."""
+    (a stall, block or deviation lasts until its ``<kind>_end`` event, else its fault's
+    ``duration`` from the mission), the topology switches and the formation switches and
+    blends of the mission's schedules."""
     out: list[Event] = []
     raw = run.mission if isinstance(run.mission, dict) else {}
     durations: dict[tuple[str, int], list[tuple[float, float]]] = {}
     faults = raw.get("faults")
     for f in faults if isinstance(faults, list) else []:
-        if isinstance(f, dict) and f.get("kind") in ("stall", "block"):
+        if isinstance(f, dict) and f.get("kind") in _WINDOWED:
             try:
                 durations.setdefault((str(f["kind"]), int(f["robot"])), []).append(
                     (float(f["at"]), float(f.get("duration", 0.0))))
@@ -226,6 +238,7 @@ def run_events(run: Run) -> list[Event]:
         ev = run.channel("/faults/events")
         kinds, robots = ev.get("kind"), ev.get("robot")
         details = ev.get("detail")
+        recorded: list[Event] = []
         for k in range(ev["t"].size):
             kind = str(kinds[k]) if kinds is not None else "event"
             if kind == "clock_offset":
@@ -235,13 +248,20 @@ def run_events(run: Run) -> list[Event]:
             if robots is not None:
                 r = robots[k]
                 robot = int(r) if r is not None and np.isfinite(float(r)) else None
+            if kind.endswith("_end") and kind[:-4] in _WINDOWED:  # closes the band of its start
+                start = next((i for i in range(len(recorded) - 1, -1, -1) if recorded[i].kind == kind[:-4]
+                              and recorded[i].robot == robot and recorded[i].t <= t + _TIME_EPS), None)
+                if start is not None:
+                    recorded[start] = dataclasses.replace(recorded[start], end=t)
+                    continue
             end = None
             for at, dur in durations.get((kind, robot if robot is not None else -1), []):
                 if at - _TIME_EPS <= t < at + dur:
                     end = at + dur
                     break
             detail = str(details[k]) if details is not None and details[k] is not None else kind
-            out.append(Event(kind, t, end, robot, f"{detail} at {t:g} s"))
+            recorded.append(Event(kind, t, end, robot, f"{detail} at {t:g} s"))
+        out += recorded
     try:
         from robots.mission import parse
 

@@ -225,9 +225,9 @@ def merge(app: App, mission: MissionLike, run_dir: Path, events: list[dict[str, 
     T = spec.timing.sample_time
     n_ticks = spec.timing.n_ticks
     channels = runtime_channels(app, mission)
-    pending = sorted(events or [], key=lambda e: e["t"])
-    pending = [{"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()}
-               for f in spec.robot_faults.faults if f.kind == "clock_offset"] + pending
+    # What the schedule says (clock offsets, blocks, deviations: as fleet sim writes them),
+    # then what the launcher did (kills, restarts, stalls, the hub), in time order.
+    pending = sorted(spec.robot_faults.schedule_events(T, n_ticks) + list(events or []), key=lambda e: e["t"])
     target = run_dir / "run.mcap"
     tmp = rundir.temporary_path(target)
     try:

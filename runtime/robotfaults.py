@@ -33,7 +33,9 @@ The same schedule is obeyed by both hosts:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
@@ -43,6 +45,10 @@ KINDS = ("kill", "restart", "stall", "block", "bias", "slip", "map_offset", "clo
 WINDOWED = ("stall", "block", "bias", "slip", "map_offset")
 DEVIATIONS = ("bias", "slip", "map_offset")
 """Faults that make a robot move or measure itself otherwise than the others predict."""
+ACTED = ("block", *DEVIATIONS)
+"""Windowed faults the robot's host applies tick by tick (no signal to a process): their start
+and end are recorded from the schedule (:meth:`RobotFaults.schedule_events`)."""
+_EPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -111,6 +117,55 @@ class RobotFaults:
     def _within(self, kind: str, robot: int, t: float) -> bool:
         return any(f.kind == kind and f.robot == robot and f.at <= t + 1e-9 < f.at + f.duration
                    for f in self.faults)
+
+    def schedule_events(self, sample_time: float, n_ticks: int) -> list[dict[str, Any]]:
+        """The ``/faults/events`` records both hosts write from the schedule, in time order.
+
+        A ``clock_offset`` at 0 s; a ``block``, ``bias``, ``slip`` or ``map_offset`` (kind) at the
+        robot's first tick in its window, and ``<kind>_end`` at its first tick after it (none
+        when the window lasts to the end of the mission; neither when it holds no tick). Times
+        are the robot's mission times of those ticks (k T, as in its state records): the
+        host applies the fault at exactly these ticks (:meth:`blocked`, :meth:`deviations`).
+        Kills, restarts and stalls are recorded by the hosts as they carry them out."""
+        out: list[dict[str, Any]] = []
+        T = sample_time
+        for f in self.faults:
+            if f.kind == "clock_offset":
+                out.append({"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()})
+            if f.kind not in ACTED:
+                continue
+            k0 = _first_tick(lambda t, f=f: f.at <= t + _EPS, T)
+            k1 = _first_tick(lambda t, f=f: not t + _EPS < f.at + f.duration, T)
+            if k1 <= k0 or k0 >= n_ticks:
+                continue  # the window holds no tick: the fault never acts
+            out.append({"t": k0 * T, "kind": f.kind, "robot": f.robot, "detail": _start_detail(f)})
+            if k1 < n_ticks:
+                out.append({"t": k1 * T, "kind": f"{f.kind}_end", "robot": f.robot,
+                            "detail": f"robot {f.robot}: {f.kind} ends"})
+        return sorted(out, key=lambda e: (e["t"], e["robot"]))
+
+
+def _first_tick(holds: Callable[[float], bool], T: float) -> int:
+    """The first tick k whose time k T satisfies ``holds`` (monotone: false, then true)."""
+    lo, hi = 0, 1
+    while not holds(hi * T):
+        lo, hi = hi, 2 * hi
+    if holds(lo * T):
+        return lo
+    while hi - lo > 1:  # holds(hi T), not holds(lo T)
+        mid = (lo + hi) // 2
+        if holds(mid * T):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def _start_detail(f: RobotFault) -> str:
+    what = {"block": "blocked", "bias": f"biased by {list(f.velocity)} m/s",
+            "slip": f"slipping (factor {f.factor:g})",
+            "map_offset": f"localizing against a map shifted by {list(f.shift)} m"}[f.kind]
+    return f"robot {f.robot} {what} for {f.duration:g} s"
 
 
 @schema.mission_parser

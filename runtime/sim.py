@@ -99,6 +99,8 @@ class _Fleet:
         self.links_k: dict[int, list[dict[str, Any] | None]] = {}
         self.done: dict[int, int] = {}
         self.next_k = 0
+        # Clock offsets, blocks and deviations, from the schedule (as fleet merge writes them).
+        self.scheduled = spec.robot_faults.schedule_events(self.T, self.n_ticks)
         self.tick_wall: list[float] = []
         self._t0 = time.perf_counter()
 
@@ -176,6 +178,9 @@ class _Fleet:
             outs = self.pending.pop(kk)
             self.done.pop(kk)
             t = kk * self.T
+            while self.scheduled and self.scheduled[0]["t"] <= t + 1e-9:
+                ev = self.scheduled.pop(0)
+                self.rec.write(EVENTS_TOPIC, ev["t"], ev)
             records = [o.record if o is not None else down_record(self.last_record[j]) for j, o in enumerate(outs)]
             messages = self.app.observe(self.mission, t, records)
             for topic, msg in messages.items():
@@ -201,9 +206,6 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
             LazyProgress(spec.timing.duration, f"sim {mission.name}", enabled=progress) as bar:
         rec.add_metadata("run", {"mode": "sim", "mission": mission.name, "fleet": mission.fleet,
                                  "seed": str(mission.seed)})
-        for f in spec.robot_faults.faults:
-            if f.kind == "clock_offset":
-                rec.write(EVENTS_TOPIC, 0.0, {"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()})
         fleet = _Fleet(app, mission, rec, bar)
         _run(fleet.run())
     for i, h in enumerate(fleet.hosts):

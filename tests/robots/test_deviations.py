@@ -15,7 +15,7 @@ from robots.plants.unicycle import OdometryNoise, Unicycle
 from runtime.app import TickInput
 from runtime.errors import MissionError
 from runtime.robotfaults import RobotFault
-from runtime.runs import load_run
+from runtime.runs import load_run, read_messages
 from runtime.sim import simulate
 from tests.robots.test_robot_faults import mission
 
@@ -98,3 +98,55 @@ def test_bad_deviation_faults_name_the_field(fault: dict, field: str) -> None:
     with pytest.raises(MissionError) as err:
         parse(mission(faults=[fault]))
     assert err.value.path.startswith(field)
+
+
+# One fault of each kind the host applies tick by tick; T = 0.3, so 1.0 s acts from the tick at
+# 1.2 s and a window ending at 2.9 s holds the tick at 2.7 s, not the one at 3.0 s.
+WINDOWS = [
+    {"at": 1.0, "kind": "block", "robot": 1, "duration": 1.9},
+    {"at": 2.1, "kind": "slip", "robot": 3, "duration": 0.9, "factor": 0.5},
+    {"at": 3.0, "kind": "bias", "robot": 2, "duration": 1.5, "velocity": [0.05, 0.0]},
+    {"at": 4.0, "kind": "map_offset", "robot": 0, "duration": 10.0, "shift": [0.05, 0.0]},  # to the end
+    {"at": 5.0, "kind": "bias", "robot": 4, "duration": 0.1, "velocity": [0.05, 0.0]},  # holds no tick
+]
+EXPECTED_EVENTS = [(1.2, "block", 1), (2.1, "slip", 3), (3.0, "block_end", 1), (3.0, "bias", 2),
+                   (3.0, "slip_end", 3), (4.2, "map_offset", 0), (4.5, "bias_end", 2)]
+
+
+def acting_windows(run_dir: Path, robot: int, kind: str) -> list[tuple[float, float | None]]:
+    """[first tick acted on, first tick after (None: to the end)) of ``kind``, from robot's state records."""
+    out: list[tuple[float, float | None]] = []
+    acting = False
+    for _, rec in load_run(run_dir).messages(f"/robot/{robot}/state"):
+        now = bool(rec.get("blocked")) if kind == "block" else kind in (rec.get("deviation") or [])
+        if now and not acting:
+            out.append((float(rec["t"]), None))
+        elif acting and not now:
+            out[-1] = (out[-1][0], float(rec["t"]))
+        acting = now
+    return out
+
+
+def fault_events(run_dir: Path) -> list[tuple[float, str, int]]:
+    return [(round(float(m["t"]), 9), m["kind"], m["robot"])
+            for _, _, m in read_messages(run_dir / "run.mcap", topics=["/faults/events"])]
+
+
+def assert_windows_recorded(run_dir: Path) -> None:
+    """The events are those expected, and each start/end is where the robot's state records
+    start/stop saying the fault acts."""
+    assert fault_events(run_dir) == EXPECTED_EVENTS
+    events = fault_events(run_dir)
+    for robot, kind in ((1, "block"), (3, "slip"), (2, "bias"), (0, "map_offset")):
+        starts = [t for t, k, r in events if (k, r) == (kind, robot)]
+        ends = [t for t, k, r in events if (k, r) == (f"{kind}_end", robot)]
+        seen = acting_windows(run_dir, robot, kind)
+        assert [s for s, _ in seen] == pytest.approx(starts), (kind, seen)
+        assert [e for _, e in seen if e is not None] == pytest.approx(ends), (kind, seen)
+    assert acting_windows(run_dir, 4, "bias") == []
+
+
+def test_blocks_and_deviations_are_recorded_in_the_fault_events_when_they_act(tmp_path: Path) -> None:
+    raw = mission(duration=6.0, faults=copy.deepcopy(WINDOWS))
+    res = simulate(FormationApp(), parse(raw), tmp_path / "windows", progress=False)
+    assert_windows_recorded(res.run_dir)

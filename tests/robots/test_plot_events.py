@@ -174,3 +174,34 @@ def test_paths_draw_the_arena_of_a_unicycle_plant(tmp_path: Path) -> None:
     assert any(t.startswith("arena ") for t in texts)
     n = raw["robots"]["count"]
     assert [t for t in texts if t.startswith("robot ")] == [f"robot {i}" for i in range(n)]
+
+
+def test_blocks_and_deviations_are_marked_over_the_ticks_they_acted(tmp_path: Path) -> None:
+    """Each band runs from the fault's start event to its ``<kind>_end`` event, the ticks it
+    acted (T = 0.3: a block from 1.0 s for 1.9 s acts from 1.2 s up to 3.0 s, not 2.9 s);
+    a window lasting to the end of the mission is drawn to its scheduled end."""
+    raw = yaml.safe_load((CONFIGS / "quick.yaml").read_text())
+    raw["name"] = "deviations"
+    raw["duration"] = 8.0
+    raw["faults"] = [{"at": 1.0, "kind": "block", "robot": 1, "duration": 1.9},
+                     {"at": 2.1, "kind": "slip", "robot": 3, "duration": 0.9, "factor": 0.5},
+                     {"at": 3.0, "kind": "bias", "robot": 2, "duration": 1.5, "velocity": [0.05, 0.0]},
+                     {"at": 4.0, "kind": "map_offset", "robot": 0, "duration": 10.0, "shift": [0.05, 0.0]}]
+    res = simulate(FormationApp(), parse(raw), tmp_path / "run", progress=False)
+    events = {e.kind: e for e in run_events(load_run(res.run_dir)) if e.robot is not None}
+    assert sorted(events) == ["bias", "block", "map_offset", "slip"]  # no separate *_end marks
+    spans = {k: (e.robot, e.t, e.end) for k, e in events.items()}
+    assert spans["block"] == (1, pytest.approx(1.2), pytest.approx(3.0))
+    assert spans["slip"] == (3, pytest.approx(2.1), pytest.approx(3.0))
+    assert spans["bias"] == (2, pytest.approx(3.0), pytest.approx(4.5))
+    assert spans["map_offset"] == (0, pytest.approx(4.2), pytest.approx(14.0))
+    figs = make_figures(res.run_dir)
+    for name in ("estimation_error.png", "task_errors.png", "inputs.png", "formation.png"):
+        ax = figs[name].get_axes()[0]
+        gids = {a.get_gid() or "" for a in ax.get_children()}
+        for kind, e in events.items():
+            assert f"event:{kind}:{e.t:g}" in gids, (name, kind)
+            assert f"event:{kind}:{e.t:g}:span" in gids, (name, kind)
+        assert not any(g.startswith("event:") and "_end" in g for g in gids), name
+        texts = {t.get_text() for t in ax.get_legend().get_texts()}
+        assert {"robot blocked", "robot biased", "robot slipping", "robot on a shifted map"} <= texts, name
