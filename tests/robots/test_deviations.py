@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from pathlib import Path
 
 import numpy as np
@@ -113,40 +114,44 @@ EXPECTED_EVENTS = [(1.2, "block", 1), (2.1, "slip", 3), (3.0, "block_end", 1), (
                    (3.0, "slip_end", 3), (4.2, "map_offset", 0), (4.5, "bias_end", 2)]
 
 
-def acting_windows(run_dir: Path, robot: int, kind: str) -> list[tuple[float, float | None]]:
-    """[first tick acted on, first tick after (None: to the end)) of ``kind``, from robot's state records."""
-    out: list[tuple[float, float | None]] = []
-    acting = False
-    for _, rec in load_run(run_dir).messages(f"/robot/{robot}/state"):
-        now = bool(rec.get("blocked")) if kind == "block" else kind in (rec.get("deviation") or [])
-        if now and not acting:
-            out.append((float(rec["t"]), None))
-        elif acting and not now:
-            out[-1] = (out[-1][0], float(rec["t"]))
-        acting = now
-    return out
-
-
 def fault_events(run_dir: Path) -> list[tuple[float, str, int]]:
     return [(round(float(m["t"]), 9), m["kind"], m["robot"])
             for _, _, m in read_messages(run_dir / "run.mcap", topics=["/faults/events"])]
 
 
-def assert_windows_recorded(run_dir: Path) -> None:
-    """The events are those expected, and each start/end is where the robot's state records
-    start/stop saying the fault acts."""
-    assert fault_events(run_dir) == EXPECTED_EVENTS
+def acting(rec: dict, kind: str) -> bool:
+    """Does the state record say ``kind`` acted on the robot at its tick?"""
+    return bool(rec.get("blocked")) if kind == "block" else kind in (rec.get("deviation") or [])
+
+
+def assert_records_match_events(run_dir: Path, n: int, kinds: tuple[str, ...]) -> int:
+    """Every robot's state record (but a stalled tick's, which makes no decision) says a fault of
+    ``kinds`` acts exactly when the recorded events have it in force: from its start event up to
+    its ``<kind>_end`` (or the end). Returns how many records said one acted."""
     events = fault_events(run_dir)
-    for robot, kind in ((1, "block"), (3, "slip"), (2, "bias"), (0, "map_offset")):
-        starts = [t for t, k, r in events if (k, r) == (kind, robot)]
-        ends = [t for t, k, r in events if (k, r) == (f"{kind}_end", robot)]
-        seen = acting_windows(run_dir, robot, kind)
-        assert [s for s, _ in seen] == pytest.approx(starts), (kind, seen)
-        assert [e for _, e in seen if e is not None] == pytest.approx(ends), (kind, seen)
-    assert acting_windows(run_dir, 4, "bias") == []
+    windows: dict[tuple[str, int], list[list[float]]] = {}
+    for t, k, r in events:
+        if k in kinds:
+            windows.setdefault((k, r), []).append([t, math.inf])
+        elif k.endswith("_end") and k[:-4] in kinds:
+            windows[(k[:-4], r)][-1][1] = t
+    run = load_run(run_dir)
+    said = 0
+    for robot in range(n):
+        for _, rec in run.messages(f"/robot/{robot}/state"):
+            if rec.get("stalled"):
+                continue
+            t = float(rec["t"])
+            for kind in kinds:
+                expected = any(a - 1e-6 <= t < b - 1e-6 for a, b in windows.get((kind, robot), []))
+                assert acting(rec, kind) == expected, (robot, kind, t)
+                said += expected
+    return said
 
 
 def test_blocks_and_deviations_are_recorded_in_the_fault_events_when_they_act(tmp_path: Path) -> None:
     raw = mission(duration=6.0, faults=copy.deepcopy(WINDOWS))
     res = simulate(FormationApp(), parse(raw), tmp_path / "windows", progress=False)
-    assert_windows_recorded(res.run_dir)
+    assert fault_events(res.run_dir) == EXPECTED_EVENTS
+    # block 1.2-2.7, slip 2.1-2.7, bias 3.0-4.2, map_offset 4.2-6.0 (the last tick): 6 + 3 + 5 + 7 ticks
+    assert assert_records_match_events(res.run_dir, 5, ("block", "slip", "bias", "map_offset")) == 21

@@ -451,3 +451,67 @@ def test_unicycles_under_run_see_each_other_through_the_truth_keys(tmp_path: Pat
     active = [m["record"]["plant"]["avoidance_active"] for i in range(5)
               for _, _, m in read_messages(out / "robots" / f"robot-{i}.mcap")]
     assert any(active)
+
+
+def test_blocks_and_deviations_under_run_are_recorded_as_in_sim(tmp_path: Path) -> None:
+    """fleet merge writes the start and end of every block, bias, slip and map_offset on
+    /faults/events at the ticks they act, as fleet sim does, and the robots' state records
+    agree with them tick by tick."""
+    from tests.robots.test_deviations import EXPECTED_EVENTS, WINDOWS, assert_records_match_events, fault_events
+
+    path = mission_file(tmp_path, duration=6.0, name="e1windows", faults=copy.deepcopy(WINDOWS))
+    sim = simulate(FormationApp(), parse(yaml.safe_load(path.read_text())), tmp_path / "sim", progress=False)
+    out = tmp_path / "run"
+    with fleet_process(["run", str(path), "--speed", "10", "--out", str(out), "--no-progress"]) as p:
+        assert p.wait(timeout=120) == 0, "".join(p.err)
+    assert fault_events(out) == fault_events(sim.run_dir) == EXPECTED_EVENTS
+    kinds = ("block", "slip", "bias", "map_offset")
+    assert assert_records_match_events(out, 5, kinds) > 15  # the few stalled ticks of a busy machine aside
+    # fleet merge again (from the robots' recordings) writes the same events.
+    with fleet_process(["merge", str(out)]) as p:
+        assert p.wait(timeout=60) == 0, "".join(p.err)
+    assert fault_events(out) == EXPECTED_EVENTS
+
+
+def test_a_biased_robot_under_run_leaves_its_twin_as_in_sim(tmp_path: Path) -> None:
+    """Experiment 1 with robot 2 pushed by a steady velocity from 10 s to 19 s: under fleet run
+    its state records say ``deviation: [bias]`` at those ticks, and its path departs from the
+    twin's (the same mission without the fault) as under fleet sim, to the last bit when every
+    estimate arrived in time, else within what late estimates perturb."""
+    bias = [{"at": 10.0, "kind": "bias", "robot": 2, "duration": 9.0, "velocity": [0.03, -0.02]}]
+    twin_path = mission_file(tmp_path, duration=30.0, name="e1twin")
+    path = mission_file(tmp_path, duration=30.0, name="e1bias", faults=bias)
+    twin = simulate(FormationApp(), parse(yaml.safe_load(twin_path.read_text())), tmp_path / "twin", progress=False)
+    sim = simulate(FormationApp(), parse(yaml.safe_load(path.read_text())), tmp_path / "sim", progress=False)
+    out = tmp_path / "run"
+    with fleet_process(["run", str(path), "--speed", "10", "--out", str(out), "--no-progress"]) as p:
+        assert p.wait(timeout=120) == 0, "".join(p.err)
+    run = load_run(out)
+    biased = [float(rec["t"]) for _, rec in run.messages("/robot/2/state") if rec.get("deviation")]
+    assert all(rec.get("deviation") in (None, ["bias"]) for _, rec in run.messages("/robot/2/state"))
+    assert biased and 10.0 - 1e-6 <= min(biased) and max(biased) < 19.0 - 1e-6
+    assert len(biased) >= 25  # 30 ticks, but for a stalled tick or two on a busy machine
+    for other in (0, 1, 3, 4):
+        assert not any(rec.get("deviation") for _, rec in run.messages(f"/robot/{other}/state"))
+    events = [(round(m["t"], 9), m["kind"]) for _, _, m in read_messages(out / "run.mcap", topics=["/faults/events"])]
+    assert events == [(10.2, "bias"), (19.2, "bias_end")]
+
+    def path_of(d: Path) -> tuple[np.ndarray, np.ndarray]:
+        st = load_run(d).channel("/robot/2/state")
+        return st["t"], st["true_position"]
+
+    tt, xt = path_of(twin.run_dir)
+    ts, xs = path_of(sim.run_dir)
+    tr, xr = path_of(out)
+    assert len(tt) == len(ts) == len(tr) == 101
+    d_sim, d_run = xs - xt, xr - xt  # how far the bias took robot 2 from its twin
+    push = np.linalg.norm(d_sim, axis=1)
+    assert push[ts < 10.0].max() == 0.0 and push.max() > 0.05
+    ages = used_ages(out, 5)
+    if float(np.mean(np.abs(ages) < 1e-9)) == 1.0:
+        assert np.array_equal(xr, xs)
+    else:
+        assert np.abs(d_run - d_sim).max() < 0.25 * push.max()
+        k = int(np.argmax(push))
+        cos = float(d_run[k] @ d_sim[k]) / (np.linalg.norm(d_run[k]) * push[k])
+        assert cos > 0.95
