@@ -32,6 +32,7 @@ The same schedule is obeyed by both hosts:
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -134,8 +135,8 @@ class RobotFaults:
                 out.append({"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()})
             if f.kind not in ACTED:
                 continue
-            k0 = _first_tick(lambda t, f=f: f.at <= t + _EPS, T)
-            k1 = _first_tick(lambda t, f=f: not t + _EPS < f.at + f.duration, T)
+            k0 = _first_tick(functools.partial(_reached, f.at), T)  # as _within and deviations decide
+            k1 = _first_tick(functools.partial(_reached, f.at + f.duration), T)
             if k1 <= k0 or k0 >= n_ticks:
                 continue  # the window holds no tick: the fault never acts
             out.append({"t": k0 * T, "kind": f.kind, "robot": f.robot, "detail": _start_detail(f)})
@@ -143,6 +144,10 @@ class RobotFaults:
                 out.append({"t": k1 * T, "kind": f"{f.kind}_end", "robot": f.robot,
                             "detail": f"robot {f.robot}: {f.kind} ends"})
         return sorted(out, key=lambda e: (e["t"], e["robot"]))
+
+
+def _reached(at: float, t: float) -> bool:
+    return at <= t + _EPS
 
 
 def _first_tick(holds: Callable[[float], bool], T: float) -> int:

@@ -457,7 +457,12 @@ def test_blocks_and_deviations_under_run_are_recorded_as_in_sim(tmp_path: Path) 
     """fleet merge writes the start and end of every block, bias, slip and map_offset on
     /faults/events at the ticks they act, as fleet sim does, and the robots' state records
     agree with them tick by tick."""
-    from tests.robots.test_deviations import EXPECTED_EVENTS, WINDOWS, assert_records_match_events, fault_events
+    from tests.robots.test_deviations import (
+        EXPECTED_EVENTS,
+        WINDOWS,
+        assert_records_match_events,
+        fault_events,
+    )
 
     path = mission_file(tmp_path, duration=6.0, name="e1windows", faults=copy.deepcopy(WINDOWS))
     sim = simulate(FormationApp(), parse(yaml.safe_load(path.read_text())), tmp_path / "sim", progress=False)
@@ -489,7 +494,9 @@ def test_a_biased_robot_under_run_leaves_its_twin_as_in_sim(tmp_path: Path) -> N
     run = load_run(out)
     biased = [float(rec["t"]) for _, rec in run.messages("/robot/2/state") if rec.get("deviation")]
     assert all(rec.get("deviation") in (None, ["bias"]) for _, rec in run.messages("/robot/2/state"))
-    assert biased and 10.0 - 1e-6 <= min(biased) and max(biased) < 19.0 - 1e-6
+    assert biased
+    assert min(biased) >= 10.0 - 1e-6
+    assert max(biased) < 19.0 - 1e-6
     assert len(biased) >= 25  # 30 ticks, but for a stalled tick or two on a busy machine
     for other in (0, 1, 3, 4):
         assert not any(rec.get("deviation") for _, rec in run.messages(f"/robot/{other}/state"))
@@ -506,7 +513,8 @@ def test_a_biased_robot_under_run_leaves_its_twin_as_in_sim(tmp_path: Path) -> N
     assert len(tt) == len(ts) == len(tr) == 101
     d_sim, d_run = xs - xt, xr - xt  # how far the bias took robot 2 from its twin
     push = np.linalg.norm(d_sim, axis=1)
-    assert push[ts < 10.0].max() == 0.0 and push.max() > 0.05
+    assert push[ts < 10.0].max() == 0.0
+    assert push.max() > 0.05
     ages = used_ages(out, 5)
     if float(np.mean(np.abs(ages) < 1e-9)) == 1.0:
         assert np.array_equal(xr, xs)
