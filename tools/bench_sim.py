@@ -45,7 +45,8 @@ def tick_mission(n_robots: int, law: str = "unsaturated") -> dict:
     if law == "scaled":
         ctl["max_speed"] = 2.0
     return {
-        "name": f"bench{n_robots}", "robots": {"count": n_robots, "dims": 3,
+        # The tick benchmark records nothing: the bound on a run's recording does not apply.
+        "name": f"bench{n_robots}", "allow_large": True, "robots": {"count": n_robots, "dims": 3,
                                                "initial": {"kind": "grid", "spacing": 0.3}},
         "sample_time": 0.3, "duration": 100.0,
         "gains": {"observer": 0.6, "centroid": 0.5, "formation": 0.5}, "control": ctl,
