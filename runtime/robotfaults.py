@@ -28,6 +28,10 @@ The same schedule is obeyed by both hosts:
 - ``clock_offset``: the robot's clock is ahead (offset > 0) or behind by ``offset``
   seconds for the whole mission: it ticks at what it believes is t_k = k T, i.e. at
   true mission time k T - offset, and stamps its messages with its own time.
+
+Every fault is recorded on ``/faults/events``: kills, restarts and stalls by the host that
+carries them out, the rest from the schedule (:meth:`RobotFaults.schedule_events`, written
+by ``fleet sim`` and by ``fleet merge``).
 """
 
 from __future__ import annotations
