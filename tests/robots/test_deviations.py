@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from robots.plants.unicycle import OdometryNoise, Unicycle
 from runtime.app import TickInput
 from runtime.errors import MissionError
 from runtime.robotfaults import RobotFault
-from runtime.runs import load_run
+from runtime.runs import load_run, read_messages
 from runtime.sim import simulate
 from tests.robots.test_robot_faults import mission
 
@@ -98,3 +99,59 @@ def test_bad_deviation_faults_name_the_field(fault: dict, field: str) -> None:
     with pytest.raises(MissionError) as err:
         parse(mission(faults=[fault]))
     assert err.value.path.startswith(field)
+
+
+# One fault of each kind the host applies tick by tick; T = 0.3, so 1.0 s acts from the tick at
+# 1.2 s and a window ending at 2.9 s holds the tick at 2.7 s, not the one at 3.0 s.
+WINDOWS = [
+    {"at": 1.0, "kind": "block", "robot": 1, "duration": 1.9},
+    {"at": 2.1, "kind": "slip", "robot": 3, "duration": 0.9, "factor": 0.5},
+    {"at": 3.0, "kind": "bias", "robot": 2, "duration": 1.5, "velocity": [0.05, 0.0]},
+    {"at": 4.0, "kind": "map_offset", "robot": 0, "duration": 10.0, "shift": [0.05, 0.0]},  # to the end
+    {"at": 5.0, "kind": "bias", "robot": 4, "duration": 0.1, "velocity": [0.05, 0.0]},  # holds no tick
+]
+EXPECTED_EVENTS = [(1.2, "block", 1), (2.1, "slip", 3), (3.0, "block_end", 1), (3.0, "bias", 2),
+                   (3.0, "slip_end", 3), (4.2, "map_offset", 0), (4.5, "bias_end", 2)]
+
+
+def fault_events(run_dir: Path) -> list[tuple[float, str, int]]:
+    return [(round(float(m["t"]), 9), m["kind"], m["robot"])
+            for _, _, m in read_messages(run_dir / "run.mcap", topics=["/faults/events"])]
+
+
+def acting(rec: dict, kind: str) -> bool:
+    """Does the state record say ``kind`` acted on the robot at its tick?"""
+    return bool(rec.get("blocked")) if kind == "block" else kind in (rec.get("deviation") or [])
+
+
+def assert_records_match_events(run_dir: Path, n: int, kinds: tuple[str, ...]) -> int:
+    """Every robot's state record (but a stalled tick's, which makes no decision) says a fault of
+    ``kinds`` acts exactly when the recorded events have it in force: from its start event up to
+    its ``<kind>_end`` (or the end). Returns how many records said one acted."""
+    events = fault_events(run_dir)
+    windows: dict[tuple[str, int], list[list[float]]] = {}
+    for t, k, r in events:
+        if k in kinds:
+            windows.setdefault((k, r), []).append([t, math.inf])
+        elif k.endswith("_end") and k[:-4] in kinds:
+            windows[(k[:-4], r)][-1][1] = t
+    run = load_run(run_dir)
+    said = 0
+    for robot in range(n):
+        for _, rec in run.messages(f"/robot/{robot}/state"):
+            if rec.get("stalled"):
+                continue
+            t = float(rec["t"])
+            for kind in kinds:
+                expected = any(a - 1e-6 <= t < b - 1e-6 for a, b in windows.get((kind, robot), []))
+                assert acting(rec, kind) == expected, (robot, kind, t)
+                said += expected
+    return said
+
+
+def test_blocks_and_deviations_are_recorded_in_the_fault_events_when_they_act(tmp_path: Path) -> None:
+    raw = mission(duration=6.0, faults=copy.deepcopy(WINDOWS))
+    res = simulate(FormationApp(), parse(raw), tmp_path / "windows", progress=False)
+    assert fault_events(res.run_dir) == EXPECTED_EVENTS
+    # block 1.2-2.7, slip 2.1-2.7, bias 3.0-4.2, map_offset 4.2-6.0 (the last tick): 6 + 3 + 5 + 7 ticks
+    assert assert_records_match_events(res.run_dir, 5, ("block", "slip", "bias", "map_offset")) == 21
