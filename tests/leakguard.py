@@ -157,8 +157,10 @@ def leaks(before: Snapshot, grace: float = 10.0) -> list[str]:
 
     for th in set(threading.enumerate()) - before.threads:
         th.join(timeout=max(0.0, deadline - time.monotonic()))
+    pools = native_threads()  # a native pool thread that once called into Python shows as a Dummy thread
     extra_py = [th for th in set(threading.enumerate()) - before.threads
-                if th.is_alive() and not PROCESS_WIDE_THREADS.match(th.name)]
+                if th.is_alive() and not PROCESS_WIDE_THREADS.match(th.name)
+                and not (isinstance(th, threading._DummyThread) and ZENOH_POOL.match(pools.get(th.native_id or -1, "")))]
     problems += [f"thread {th.name!r} (daemon={th.daemon}) is still running" for th in extra_py]
 
     def live_children() -> list[int]:
