@@ -2,7 +2,7 @@
 
     sudo python tools/rejoin.py [--protocols udp,tcp,tls] [--repeats 3] [--cut 3] [--lease-ms 1000]
 
-Builds a runtime.netns.NetnsFleet with one robot and a host ``launcher``: a router
+Builds a tools.netns.NetnsFleet with one robot and a host ``launcher``: a router
 (``fleet router``) on the hub's address, an observer client on the launcher's host
 and, in the robot's namespace, a client session built as ``fleet agent`` builds its
 own (runtime.zenohcfg.client_config with the agent's lease, runtime.security for
@@ -36,7 +36,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from runtime import netns  # noqa: E402
+from tools import netns  # noqa: E402
 
 FLEET = "rejoin"
 

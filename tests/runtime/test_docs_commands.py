@@ -39,7 +39,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from runtime import netns
+from tools import netns
 from runtime.runs import read_messages
 from tests.conftest import CONFIGS, ROOT
 
