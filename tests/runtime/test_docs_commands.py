@@ -39,9 +39,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tools import netns
 from runtime.runs import read_messages
 from tests.conftest import CONFIGS, ROOT
+from tools import netns
 
 DOCS = [ROOT / "docs" / "deploy.md", ROOT / "docs" / "security.md"]
 SUBNET = "10.0.0.0/24"
