@@ -10,7 +10,10 @@ ever uses these two, so the same loop runs on:
 - :class:`LockstepClock`: simulated time shared by many loops in one process (``fleet sim``,
   and tests running real agents in-process). Time advances only when every participant is
   waiting, to the earliest wake-up, so a run is deterministic and takes no real time; ties are
-  broken by each participant's ``order`` (``fleet sim``: robot id), then by arrival.
+  broken by each participant's ``order``, then by arrival;
+- :class:`SteppedClock`: the same lockstep time without an event loop (``fleet sim``): it drives
+  the loops itself, resuming each coroutine at its wake-up, with no future, task or callback per
+  tick. It serves loops that await nothing but the clock.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ import asyncio
 import heapq
 import itertools
 import time
-from typing import Protocol
+from collections.abc import Coroutine, Generator, Sequence
+from typing import Any, Protocol
 
 
 class Clock(Protocol):
@@ -109,9 +113,9 @@ class LockstepClock:
 
 
 class OrderedClock:
-    """A :class:`LockstepClock` seen by one participant (see :meth:`LockstepClock.view`)."""
+    """A :class:`LockstepClock` or :class:`SteppedClock` seen by one participant (see their ``view``)."""
 
-    def __init__(self, clock: LockstepClock, order: int) -> None:
+    def __init__(self, clock: LockstepClock | SteppedClock, order: int) -> None:
         self.clock, self.order = clock, order
 
     def now(self) -> float:
@@ -119,3 +123,64 @@ class OrderedClock:
 
     async def sleep_until(self, t: float) -> None:
         await self.clock.sleep_until(t, self.order)
+
+
+class _Wake:
+    """What a loop driven by a :class:`SteppedClock` yields to it: "resume me at ``t``"."""
+
+    __slots__ = ("t", "order")
+
+    def __init__(self, t: float, order: int) -> None:
+        self.t, self.order = t, order
+
+    def __await__(self) -> Generator[_Wake, None, None]:
+        yield self
+
+
+class SteppedClock:
+    """Lockstep time for loops it drives itself: :meth:`run` them, they await :meth:`sleep_until`.
+
+    The same order of events as a :class:`LockstepClock`: time stands still while a loop runs
+    and jumps to the earliest wake-up (by time, then ``order``, then arrival) once every loop
+    waits. A loop may await nothing else (TypeError).
+    """
+
+    def __init__(self, start: float = 0.0) -> None:
+        self._now = start
+
+    def now(self) -> float:
+        return self._now
+
+    async def sleep_until(self, t: float, order: int = 0) -> None:
+        await _Wake(t, order)
+
+    def view(self, order: int) -> OrderedClock:
+        """This clock as one loop sees it: its wake-ups rank ``order`` among equal times."""
+        return OrderedClock(self, order)
+
+    def run(self, loops: Sequence[Coroutine[Any, Any, Any]]) -> list[Any]:
+        """Run ``loops`` to their ends (started in order, as if all waited at ``now()``); return
+        their results. The first exception of a loop closes the others and is raised."""
+        results: list[Any] = [None] * len(loops)
+        waiting: list[tuple[float, int, int, int]] = []  # (t, order, arrival, loop)
+        push, pop = heapq.heappush, heapq.heappop
+        seq = itertools.count()
+        try:
+            for i in range(len(loops)):
+                push(waiting, (self._now, 0, next(seq), i))
+            while waiting:
+                t, _order, _seq, i = pop(waiting)
+                if t > self._now:
+                    self._now = t
+                try:
+                    wake = loops[i].send(None)
+                except StopIteration as stop:
+                    results[i] = stop.value
+                    continue
+                if not isinstance(wake, _Wake):
+                    raise TypeError(f"a loop driven by SteppedClock awaited {wake!r}, not the clock")
+                push(waiting, (wake.t, wake.order, next(seq), i))
+        finally:
+            for c in loops:
+                c.close()
+        return results

@@ -185,11 +185,12 @@ class RobotHost:
         # stale estimates, until a fresh estimate arrives again.
         self.safe_stop = bool(timeout is not None and senders and t - self._last_link_t > timeout)
         # A blocked robot: its process runs, its commands do not move it.
-        blocked = self.spec.robot_faults.blocked(self.robot_id, t)
+        rf = self.spec.robot_faults
+        blocked = rf.blocked(self.robot_id, t) if rf.faults else False
         out = self.program.tick(TickInput(t, {j: env.data for j, env in fresh.items()},
                                           actuators_enabled=not (blocked or self.safe_stop),
                                           # bias, slip, map_offset: the robot moves or measures itself otherwise
-                                          deviations=self.spec.robot_faults.deviations(self.robot_id, t)))
+                                          deviations=rf.deviations(self.robot_id, t) if rf.faults else ()))
         self.share_truth(t + T)
         return out
 

@@ -145,19 +145,27 @@ class RobotTally:
         if self.first_tick is None:
             self.first_tick = k
         self.last_tick = k
-        for j in tk["used"]:
-            self.used[j] += 1
-        for j in (*tk["used"], *tk["missing"]):
-            self.in_force[j].add(k)
+        used, in_force, ages = self.used, self.in_force, self.ages
         for j, age in zip(tk["used"], tk["ages"], strict=True):
-            self.ages[j].append(age)
-        self.missing_ticks += bool(tk["missing"])
-        if self.last and tk.get("sent", 0) < self.last.get("sent", 0):  # a restarted process: counters restart
-            self.fault_parts.append(self.last.get("faults", {}))
-            for j, c in self.last.get("accepted_per_sender", {}).items():
+            used[j] += 1
+            in_force[j].add(k)
+            ages[j].append(age)
+        missing = tk["missing"]
+        for j in missing:
+            in_force[j].add(k)
+        if missing:
+            self.missing_ticks += 1
+        last = self.last
+        if last and tk.get("sent", 0) < last.get("sent", 0):  # a restarted process: counters restart
+            self.fault_parts.append(last.get("faults", {}))
+            for j, c in last.get("accepted_per_sender", {}).items():
                 self.accepted_before[j] += int(c)
-        self.last = {key: v for key, v in tk.items() if key != "record"} if "record" in tk else tk
-        self.last_record = tk.get("record")
+        if "record" in tk:
+            self.last = {key: v for key, v in tk.items() if key != "record"}
+            self.last_record = tk["record"]
+        else:
+            self.last = tk
+            self.last_record = None
 
     def end_process(self, counters: Mapping[str, Any]) -> None:
         """The process whose ticks were added has ended; ``counters``: its final per-sender counts

@@ -8,7 +8,6 @@ repeatable. Writes the run directory of DESIGN.md section 7.
 
 from __future__ import annotations
 
-import asyncio
 import functools
 import math
 import time
@@ -21,7 +20,7 @@ import numpy as np
 
 from runtime import rundir
 from runtime.app import App, MissionLike, TickOutput
-from runtime.clock import LockstepClock
+from runtime.clock import SteppedClock
 from runtime.host import RobotHost, TickEvent
 from runtime.merge import (
     EVENTS_TOPIC,
@@ -58,17 +57,8 @@ def sim_run_id(seed: int) -> int:
     return int(np.random.default_rng([seed, 515151]).integers(1, 2**63))
 
 
-def _run(main: Any) -> None:
-    try:
-        import uvloop  # cheaper wake-ups than the default loop: one per robot and tick
-    except ImportError:
-        asyncio.run(main)
-        return
-    uvloop.run(main)
-
-
 class _Fleet:
-    """The whole fleet of one simulation: every robot's loop on one lockstep clock and one bus.
+    """The whole fleet of one simulation: every robot's loop on one stepped lockstep clock and one bus.
 
     Ticks are events in true mission time: robot i's tick k (its clock reads k T) happens at
     k T - offset_i. Each robot publishes as soon as it has ticked; a receiver uses the newest
@@ -85,7 +75,7 @@ class _Fleet:
         self.n_ticks = spec.timing.n_ticks
         self.faults = spec.robot_faults
         self.bus = MemoryBus()
-        self.clock = LockstepClock()
+        self.clock = SteppedClock()  # drives the robot loops itself: no event loop, no future per tick
         self.run_id = sim_run_id(mission.seed)
         self.truth = TruthBoard(n, mission.payload_shape[-1]) if spec.shares_truth else None
         self.hosts: list[RobotHost | None] = [self._host(i, None, incarnations(mission.seed, n)[i]) for i in range(n)]
@@ -106,12 +96,8 @@ class _Fleet:
         program = self.app.robot(self.mission, i) if resume is None else self.app.robot(self.mission, i, resume=resume)
         return RobotHost(self.mission, program, self.bus, incarnation, self.truth, run=self.run_id)
 
-    async def run(self) -> None:
-        for _ in range(self.n):
-            self.clock.join()
-        async with asyncio.TaskGroup() as tg:
-            for i in range(self.n):
-                tg.create_task(self.clock.participant(self._robot(i)))
+    def run(self) -> None:
+        self.clock.run([self._robot(i) for i in range(self.n)])
 
     async def _robot(self, i: int) -> None:
         """Robot i's processes in turn: each runs the robot loop until the schedule kills it."""
@@ -134,7 +120,7 @@ class _Fleet:
                     self._event(k * T, "restart", i, f"robot {i} restarted (incarnation {host.incarnation:x})")
                 k = await host.loop(clock, anchor=-offset, period=T, first=k, end=end,
                                     on_tick=functools.partial(self._ticked, i, host),
-                                    stalled=functools.partial(faults.stalled, i))
+                                    stalled=functools.partial(faults.stalled, i) if faults.faults else None)
             while k < self.n_ticks and faults.down(i, k * T - offset):
                 await clock.sleep_until(k * T - offset)
                 host = self.hosts[i]
@@ -205,7 +191,7 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
             if f.kind == "clock_offset":
                 rec.write(EVENTS_TOPIC, 0.0, {"t": 0.0, "kind": f.kind, "robot": f.robot, "detail": f.describe()})
         fleet = _Fleet(app, mission, rec, bar)
-        _run(fleet.run())
+        fleet.run()
     for i, h in enumerate(fleet.hosts):
         if h is not None:
             fleet._end(i, h)

@@ -1,0 +1,109 @@
+"""What the runtime costs against another revision of the code, measured side by side.
+
+Two figures, each in fresh processes, for this tree and for ``--old`` (a git revision checked
+out in a temporary worktree, removed afterwards), interleaved so both see the same load:
+
+1. ``fleet sim`` of a mission (default configs/fleet100.yaml): CPU time [s] of
+   ``runtime.sim.simulate`` in the process (start-up and imports excluded);
+2. a robot process's resident memory [MB] once it has imported what an agent imports
+   (``runtime.agent``, the app), parsed the mission and built its robot program (VmRSS).
+
+Prints a Markdown table: min and spread (max - min) over ``--repeat`` runs, and the load
+average before and after.
+
+    python tools/bench_sim_overhead.py --old 2f09df6
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Run with the tree under test first on sys.path (its own runtime/ and robots/).
+_SIM = """
+import sys, tempfile, time
+from pathlib import Path
+from robots.app import FormationApp
+from robots.mission import load
+from runtime.sim import simulate
+m = load(sys.argv[1])
+with tempfile.TemporaryDirectory() as d:
+    c0 = time.process_time()
+    simulate(FormationApp(), m, Path(d) / "run", progress=False, summarize=False)
+    print(time.process_time() - c0)
+"""
+
+_RSS = """
+import sys
+import runtime.agent
+from robots.app import FormationApp
+from robots.mission import load
+m = load(sys.argv[1])
+FormationApp().robot(m, 0)
+for line in open("/proc/self/status"):
+    if line.startswith("VmRSS:"):
+        print(int(line.split()[1]) / 1024)
+"""
+
+
+def _measure(tree: Path, script: str, mission: Path) -> float:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    out = subprocess.run([sys.executable, "-c", script, str(mission)], cwd=tree, env=env,
+                         capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def _load() -> str:
+    return " ".join(f"{v:.1f}" for v in os.getloadavg())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--old", default="2f09df6", help="git revision to compare with")
+    ap.add_argument("--mission", default="configs/fleet100.yaml")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", action="store_true", help="print the samples as JSON too")
+    args = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-old-"))
+    old = tmp / "tree"
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), args.old],
+                   check=True, capture_output=True)
+    try:
+        trees = {"old": old, "new": ROOT}
+        samples: dict[str, dict[str, list[float]]] = {k: {"cpu": [], "rss": []} for k in trees}
+        load_before = _load()
+        for _ in range(args.repeat):
+            for name, tree in trees.items():
+                mission = tree / args.mission
+                samples[name]["cpu"].append(_measure(tree, _SIM, mission))
+                samples[name]["rss"].append(_measure(tree, _RSS, mission))
+        load_after = _load()
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)],
+                       check=False, capture_output=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True).stdout.strip()
+    print(f"{args.repeat} repeats, interleaved; load average {load_before} before, {load_after} after\n")
+    print(f"| figure | {args.old} (old) | {head} (this tree) | change |")
+    print("|---|---|---|---|")
+    for key, label, unit in (("cpu", f"`fleet sim` {Path(args.mission).name}: CPU of simulate()", "s"),
+                             ("rss", "robot process RSS after import + parse", "MB")):
+        o, n = samples["old"][key], samples["new"][key]
+        cell = lambda v: f"{min(v):.2f} {unit} (spread {max(v) - min(v):.2f})"  # noqa: E731
+        print(f"| {label} | {cell(o)} | {cell(n)} | {100 * (min(n) / min(o) - 1):+.1f} % |")
+    if args.json:
+        print(json.dumps(samples))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
