@@ -61,6 +61,10 @@ def _measure(tree: Path, script: str, mission: Path) -> float:
     return float(out.stdout.strip().splitlines()[-1])
 
 
+def _cell(v: list[float], unit: str) -> str:
+    return f"{min(v):.2f} {unit} (spread {max(v) - min(v):.2f})"
+
+
 def _load() -> str:
     return " ".join(f"{v:.1f}" for v in os.getloadavg())
 
@@ -98,8 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, label, unit in (("cpu", f"`fleet sim` {Path(args.mission).name}: CPU of simulate()", "s"),
                              ("rss", "robot process RSS after import + parse", "MB")):
         o, n = samples["old"][key], samples["new"][key]
-        cell = lambda v: f"{min(v):.2f} {unit} (spread {max(v) - min(v):.2f})"  # noqa: E731
-        print(f"| {label} | {cell(o)} | {cell(n)} | {100 * (min(n) / min(o) - 1):+.1f} % |")
+        print(f"| {label} | {_cell(o, unit)} | {_cell(n, unit)} | {100 * (min(n) / min(o) - 1):+.1f} % |")
     if args.json:
         print(json.dumps(samples))
     return 0
