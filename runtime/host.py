@@ -167,25 +167,27 @@ class RobotHost:
     def step(self, t: float) -> TickOutput:
         """Take in what arrived, pick the fresh in-neighbour estimates in force at t, tick."""
         self.now = t
-        T = self.T
-        k = self.spec.timing.tick_of(t)  # the tick of t = k T
+        T, spec, inbox = self.T, self.spec, self.inbox
+        k = spec.timing.tick_of(t)  # the tick of t = k T
+        offer = inbox.offer
         for j, sub in self.subs.items():
             for payload in sub.drain():
-                self.inbox.offer(payload, expected_src=j, now=k)
-        self._take_truth()
+                offer(payload, expected_src=j, now=k)
+        if self._truth_subs:
+            self._take_truth()
         positions = self.truth.positions if self.truth is not None else None
-        senders = self.spec.topology.in_neighbours(t, self.robot_id, positions)
-        fresh = self.inbox.fresh(senders, k, self._max_age)
+        senders = spec.topology.in_neighbours(t, self.robot_id, positions)
+        fresh = inbox.fresh(senders, k, self._max_age)
         self.last_ages = {j: (k - env.k) * T for j, env in fresh.items()}
         self.last_missing = [j for j in senders if j not in fresh]
         if fresh or self._last_link_t is None:
             self._last_link_t = t
-        timeout = self.spec.links.link_timeout
+        timeout = spec.links.link_timeout
         # Cut off from every in-neighbour for too long: stop the robot rather than drive on
         # stale estimates, until a fresh estimate arrives again.
         self.safe_stop = bool(timeout is not None and senders and t - self._last_link_t > timeout)
         # A blocked robot: its process runs, its commands do not move it.
-        rf = self.spec.robot_faults
+        rf = spec.robot_faults
         blocked = rf.blocked(self.robot_id, t) if rf.faults else False
         out = self.program.tick(TickInput(t, {j: env.data for j, env in fresh.items()},
                                           actuators_enabled=not (blocked or self.safe_stop),
