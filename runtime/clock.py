@@ -22,7 +22,7 @@ import asyncio
 import heapq
 import itertools
 import time
-from collections.abc import Coroutine, Generator, Sequence
+from collections.abc import Awaitable, Coroutine, Generator, Sequence
 from typing import Any, Protocol
 
 
@@ -31,8 +31,8 @@ class Clock(Protocol):
         """The current time [s] on this clock's timeline."""
         ...
 
-    async def sleep_until(self, t: float) -> None:
-        """Return once ``now() >= t`` (at once if it already is)."""
+    def sleep_until(self, t: float) -> Awaitable[None]:
+        """Awaited, return once ``now() >= t`` (at once if it already is)."""
         ...
 
 
@@ -113,9 +113,9 @@ class LockstepClock:
 
 
 class OrderedClock:
-    """A :class:`LockstepClock` or :class:`SteppedClock` seen by one participant (see their ``view``)."""
+    """A :class:`LockstepClock` seen by one participant (see :meth:`LockstepClock.view`)."""
 
-    def __init__(self, clock: LockstepClock | SteppedClock, order: int) -> None:
+    def __init__(self, clock: LockstepClock, order: int) -> None:
         self.clock, self.order = clock, order
 
     def now(self) -> float:
@@ -134,7 +134,7 @@ class _Wake:
         self.t, self.order = t, order
 
     def __await__(self) -> Generator[_Wake, None, None]:
-        yield self
+        yield self  # to SteppedClock.run, which resumes the loop at t
 
 
 class SteppedClock:
@@ -154,9 +154,9 @@ class SteppedClock:
     async def sleep_until(self, t: float, order: int = 0) -> None:
         await _Wake(t, order)
 
-    def view(self, order: int) -> OrderedClock:
+    def view(self, order: int) -> SteppedView:
         """This clock as one loop sees it: its wake-ups rank ``order`` among equal times."""
-        return OrderedClock(self, order)
+        return SteppedView(self, order)
 
     def run(self, loops: Sequence[Coroutine[Any, Any, Any]]) -> list[Any]:
         """Run ``loops`` to their ends (started in order, as if all waited at ``now()``); return
@@ -184,3 +184,19 @@ class SteppedClock:
             for c in loops:
                 c.close()
         return results
+
+
+class SteppedView:
+    """A :class:`SteppedClock` seen by one loop (see :meth:`SteppedClock.view`); its
+    ``sleep_until`` is the bare wake-up request, with no coroutine of its own."""
+
+    __slots__ = ("clock", "order")
+
+    def __init__(self, clock: SteppedClock, order: int) -> None:
+        self.clock, self.order = clock, order
+
+    def now(self) -> float:
+        return self.clock._now
+
+    def sleep_until(self, t: float) -> _Wake:
+        return _Wake(t, self.order)

@@ -83,6 +83,7 @@ class _Fleet:
             for h in self.hosts:
                 assert h is not None
                 h.share_truth(0.0)
+        self.link_topics = [link_topic(i) for i in range(n)]
         self.tallies = {i: RobotTally() for i in range(n)}  # for summary.json, as fleet merge tallies
         self.last_record: list[dict[str, Any] | None] = [None] * n
         self.pending: dict[int, list[TickOutput | None]] = {}
@@ -149,13 +150,19 @@ class _Fleet:
         self.last_record[i] = ev.out.record
         link = host.link_record(ev.t, 0.0)
         self.tallies[i].add(ev.k, {**link, "lateness": math.nan} if ev.held else link)  # held: nothing sent
-        self.links_k.setdefault(ev.k, [None] * self.n)[i] = link
-        self.rec.write(link_topic(i), ev.t, link)
+        links = self.links_k.get(ev.k)
+        if links is None:
+            links = self.links_k[ev.k] = [None] * self.n
+        links[i] = link
+        self.rec.write(self.link_topics[i], ev.t, link)
         self._through(ev.k, i, ev.out)
 
     def _through(self, k: int, i: int, out: TickOutput | None) -> None:
         """Robot i has been through tick k (``out`` None: it was down); observe every complete tick."""
-        self.pending.setdefault(k, [None] * self.n)[i] = out
+        outs = self.pending.get(k)
+        if outs is None:
+            outs = self.pending[k] = [None] * self.n
+        outs[i] = out
         self.done[k] = self.done.get(k, 0) + 1
         while self.done.get(self.next_k) == self.n:
             kk = self.next_k
