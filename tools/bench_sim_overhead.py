@@ -5,7 +5,9 @@ out in a temporary worktree, removed afterwards), interleaved so both see the sa
 
 1. ``fleet sim`` of a mission (default configs/fleet100.yaml): CPU time [s] of
    ``runtime.sim.simulate`` in the process (start-up and imports excluded);
-2. a robot process's resident memory [MB] once it has imported what an agent imports
+2. the host's share of a tick without any loop around it: ``RobotHost.step``, ``publish`` and
+   ``link_record`` of every robot for 100 ticks, CPU per robot and tick [µs];
+3. a robot process's resident memory [MB] once it has imported what an agent imports
    (``runtime.agent``, the app), parsed the mission and built its robot program (VmRSS).
 
 Prints a Markdown table: min and spread (max - min) over ``--repeat`` runs, and the load
@@ -39,6 +41,26 @@ with tempfile.TemporaryDirectory() as d:
     c0 = time.process_time()
     simulate(FormationApp(), m, Path(d) / "run", progress=False, summarize=False)
     print(time.process_time() - c0)
+"""
+
+_HOST = """
+import sys, time
+from robots.app import FormationApp
+from robots.mission import load
+from runtime.host import RobotHost
+from runtime.transport.memory import MemoryBus
+m = load(sys.argv[1])
+app, bus = FormationApp(), MemoryBus()
+hosts = [RobotHost(m, app.robot(m, i), bus, i + 1, None, run=1) for i in range(m.n_robots)]
+T = m.sample_time
+c0 = time.process_time()
+for k in range(100):
+    t = k * T
+    for h in hosts:
+        out = h.step(t)
+        h.publish(t + T, out, sent=t)
+        h.link_record(t, 0.0)
+print(1e6 * (time.process_time() - c0) / (100 * len(hosts)))
 """
 
 _RSS = """
@@ -82,12 +104,13 @@ def main(argv: list[str] | None = None) -> int:
                    check=True, capture_output=True)
     try:
         trees = {"old": old, "new": ROOT}
-        samples: dict[str, dict[str, list[float]]] = {k: {"cpu": [], "rss": []} for k in trees}
+        samples: dict[str, dict[str, list[float]]] = {k: {"cpu": [], "host": [], "rss": []} for k in trees}
         load_before = _load()
         for _ in range(args.repeat):
             for name, tree in trees.items():
                 mission = tree / args.mission
                 samples[name]["cpu"].append(_measure(tree, _SIM, mission))
+                samples[name]["host"].append(_measure(tree, _HOST, mission))
                 samples[name]["rss"].append(_measure(tree, _RSS, mission))
         load_after = _load()
     finally:
@@ -100,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"| figure | {args.old} (old) | {head} (this tree) | change |")
     print("|---|---|---|---|")
     for key, label, unit in (("cpu", f"`fleet sim` {Path(args.mission).name}: CPU of simulate()", "s"),
+                             ("host", "host step + publish + link record, per robot and tick", "µs"),
                              ("rss", "robot process RSS after import + parse", "MB")):
         o, n = samples["old"][key], samples["new"][key]
         print(f"| {label} | {_cell(o, unit)} | {_cell(n, unit)} | {100 * (min(n) / min(o) - 1):+.1f} % |")
