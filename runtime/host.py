@@ -2,7 +2,7 @@
 
 ``RobotHost(mission, program, transport, ...)`` and its loop :meth:`RobotHost.loop` on a
 :class:`runtime.clock.Clock` are the one robot loop of both hosts: ``fleet sim`` runs every
-robot's loop on one :class:`runtime.clock.LockstepClock` and one in-memory bus, a ``fleet
+robot's loop on one :class:`runtime.clock.SteppedClock` and one in-memory bus, a ``fleet
 run`` agent runs its robot's loop on a :class:`runtime.clock.WallClock` and Zenoh. Each tick
 the host takes in what arrived, picks the fresh in-neighbour payloads in force, hands them
 to the program (:class:`runtime.app.TickInput`) and publishes what it returns.
