@@ -2,7 +2,7 @@
 
 ``RobotHost(mission, program, transport, ...)`` and its loop :meth:`RobotHost.loop` on a
 :class:`runtime.clock.Clock` are the one robot loop of both hosts: ``fleet sim`` runs every
-robot's loop on one :class:`runtime.clock.LockstepClock` and one in-memory bus, a ``fleet
+robot's loop on one :class:`runtime.clock.SteppedClock` and one in-memory bus, a ``fleet
 run`` agent runs its robot's loop on a :class:`runtime.clock.WallClock` and Zenoh. Each tick
 the host takes in what arrived, picks the fresh in-neighbour payloads in force, hands them
 to the program (:class:`runtime.app.TickInput`) and publishes what it returns.
@@ -167,29 +167,32 @@ class RobotHost:
     def step(self, t: float) -> TickOutput:
         """Take in what arrived, pick the fresh in-neighbour estimates in force at t, tick."""
         self.now = t
-        T = self.T
-        k = self.spec.timing.tick_of(t)  # the tick of t = k T
+        T, spec, inbox = self.T, self.spec, self.inbox
+        k = spec.timing.tick_of(t)  # the tick of t = k T
+        offer = inbox.offer
         for j, sub in self.subs.items():
             for payload in sub.drain():
-                self.inbox.offer(payload, expected_src=j, now=k)
-        self._take_truth()
+                offer(payload, expected_src=j, now=k)
+        if self._truth_subs:
+            self._take_truth()
         positions = self.truth.positions if self.truth is not None else None
-        senders = self.spec.topology.in_neighbours(t, self.robot_id, positions)
-        fresh = self.inbox.fresh(senders, k, self._max_age)
+        senders = spec.topology.in_neighbours(t, self.robot_id, positions)
+        fresh = inbox.fresh(senders, k, self._max_age)
         self.last_ages = {j: (k - env.k) * T for j, env in fresh.items()}
         self.last_missing = [j for j in senders if j not in fresh]
         if fresh or self._last_link_t is None:
             self._last_link_t = t
-        timeout = self.spec.links.link_timeout
+        timeout = spec.links.link_timeout
         # Cut off from every in-neighbour for too long: stop the robot rather than drive on
         # stale estimates, until a fresh estimate arrives again.
         self.safe_stop = bool(timeout is not None and senders and t - self._last_link_t > timeout)
         # A blocked robot: its process runs, its commands do not move it.
-        blocked = self.spec.robot_faults.blocked(self.robot_id, t)
+        rf = spec.robot_faults
+        blocked = rf.blocked(self.robot_id, t) if rf.faults else False
         out = self.program.tick(TickInput(t, {j: env.data for j, env in fresh.items()},
                                           actuators_enabled=not (blocked or self.safe_stop),
                                           # bias, slip, map_offset: the robot moves or measures itself otherwise
-                                          deviations=self.spec.robot_faults.deviations(self.robot_id, t)))
+                                          deviations=rf.deviations(self.robot_id, t) if rf.faults else ()))
         self.share_truth(t + T)
         return out
 
