@@ -156,7 +156,8 @@ def leaks(before: Snapshot, grace: float = 10.0) -> list[str]:
     deadline = time.monotonic() + grace
 
     for th in set(threading.enumerate()) - before.threads:
-        th.join(timeout=max(0.0, deadline - time.monotonic()))
+        if not isinstance(th, threading._DummyThread):  # a foreign (native) thread cannot be joined
+            th.join(timeout=max(0.0, deadline - time.monotonic()))
     pools = native_threads()  # a native pool thread that once called into Python shows as a Dummy thread
     extra_py = [th for th in set(threading.enumerate()) - before.threads
                 if th.is_alive() and not PROCESS_WIDE_THREADS.match(th.name)
