@@ -260,31 +260,9 @@ class Recorder:
         found = self._channel_ids.get(topic)
         if found is not None:
             return found
-        with self._lock:
-            self._check_open()
-            found = self._channel_ids.get(topic)
-            if found is not None:
-                return found
-            schema = dict(schema) if schema is not None else {"type": "object"}
-            name = str(schema.get("title") or topic)
-            data = json.dumps(schema, sort_keys=True, separators=(",", ":")).encode()
-            if self.error is not None:  # the file is dead: the topic is known, nothing written
-                channel_id = len(self._channel_ids) + 1
-                self._channel_ids[topic] = channel_id
-                return channel_id
-            try:
-                schema_id = self._schema_ids.get((name, data))
-                if schema_id is None:
-                    schema_id = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
-                    self._schema_ids[(name, data)] = schema_id
-                channel_id = self._writer.register_channel(
-                    topic=topic, message_encoding="json", schema_id=schema_id
-                )
-            except OSError as exc:
-                self._fail(exc)
-                channel_id = len(self._channel_ids) + 1
-            self._channel_ids[topic] = channel_id
-            return channel_id
+        schema = dict(schema) if schema is not None else {"type": "object"}
+        data = json.dumps(schema, sort_keys=True, separators=(",", ":")).encode()
+        return self.ensure_encoded_channel(topic, str(schema.get("title") or topic), "jsonschema", data, "json")
 
     # -- writing -------------------------------------------------------------------
 
