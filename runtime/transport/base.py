@@ -22,8 +22,9 @@ around any transport (``runtime.faults``).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Hashable
-from typing import Protocol, TypeVar
+from typing import Generic, Protocol, TypeVar
 
 T = TypeVar("T", bound=Hashable)
 T_co = TypeVar("T_co", bound=Hashable, covariant=True)
@@ -118,3 +119,59 @@ class Transport(PubSub, Protocol):
     def close(self) -> bool:
         """Release everything; True if it all closed cleanly in time. Idempotent, never raises."""
         ...
+
+
+class AliveIds(Generic[T]):
+    """What every transport's :class:`AliveSet` shares: the ids under ``key_prefix``, a condition
+    to wait on and the change callbacks. A transport feeds it with :meth:`update`."""
+
+    def __init__(self, key_prefix: str, parse: Callable[[str], T]) -> None:
+        self.key_prefix = key_prefix.rstrip("/")
+        self._parse = parse
+        self._cond = threading.Condition()
+        self._alive: frozenset[T] = frozenset()
+        self._callbacks: list[Callable[[], None]] = []
+        self.changes = 0
+
+    def ident(self, key: str) -> T | None:
+        """The id of token ``key`` (``<key_prefix>/<id>``), or None for a key not of this set."""
+        head, _, rest = key.rpartition("/")
+        if head != self.key_prefix:
+            return None
+        try:
+            return self._parse(rest)
+        except ValueError:
+            return None
+
+    def update(self, change: Callable[[frozenset[T]], frozenset[T]]) -> None:
+        """Replace the set by ``change(set)``; on a change, wake the waiters and call the callbacks."""
+        with self._cond:
+            new = change(self._alive)
+            if new == self._alive:
+                return
+            self._alive = new
+            self.changes += 1
+            self._cond.notify_all()
+            callbacks = list(self._callbacks)
+        for cb in callbacks:
+            cb()
+
+    def alive(self) -> frozenset[T]:
+        """The ids alive right now."""
+        with self._cond:
+            return self._alive
+
+    def wait_for(self, predicate: Callable[[frozenset[T]], bool], timeout: float) -> bool:
+        """Block until ``predicate(alive set)`` holds; False after ``timeout`` [s]."""
+        with self._cond:
+            return self._cond.wait_for(lambda: predicate(self._alive), timeout)
+
+    def on_change(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` after every change (on the transport's thread: it must not block)."""
+        with self._cond:
+            self._callbacks.append(callback)
+
+    def forget_callbacks(self) -> None:
+        """No more calls to the callbacks (the set is being closed)."""
+        with self._cond:
+            self._callbacks.clear()

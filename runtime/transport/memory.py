@@ -15,10 +15,10 @@ from __future__ import annotations
 import threading
 from collections import Counter, defaultdict, deque
 from collections.abc import Callable, Hashable
-from typing import Generic, TypeVar
+from typing import TypeVar
 
 from runtime.errors import TransportError
-from runtime.transport.base import Handler
+from runtime.transport.base import AliveIds, Handler
 
 T = TypeVar("T", bound=Hashable)
 
@@ -89,15 +89,10 @@ class _Server:
                 servers.remove(self)
 
 
-class MemoryAliveSet(Generic[T]):
+class MemoryAliveSet(AliveIds[T]):
     def __init__(self, net: _Network, key_prefix: str, parse: Callable[[str], T]) -> None:
+        super().__init__(key_prefix, parse)
         self._net = net
-        self.key_prefix = key_prefix.rstrip("/")
-        self._parse = parse
-        self._cond = threading.Condition()
-        self._alive: set[T] = set()
-        self._callbacks: list[Callable[[], None]] = []
-        self.changes = 0
         with net.lock:
             net.watchers.append(self)
             keys = list(net.tokens)
@@ -105,41 +100,15 @@ class MemoryAliveSet(Generic[T]):
             self._update(key, True)
 
     def _update(self, key: str, present: bool) -> None:
-        head, _, rest = key.rpartition("/")
-        if head != self.key_prefix:
-            return
-        try:
-            ident = self._parse(rest)
-        except ValueError:
-            return
-        with self._cond:
-            if present == (ident in self._alive):
-                return
-            (self._alive.add if present else self._alive.discard)(ident)
-            self.changes += 1
-            self._cond.notify_all()
-            callbacks = list(self._callbacks)
-        for cb in callbacks:
-            cb()
-
-    def alive(self) -> frozenset[T]:
-        with self._cond:
-            return frozenset(self._alive)
-
-    def wait_for(self, predicate: Callable[[frozenset[T]], bool], timeout: float) -> bool:
-        with self._cond:
-            return self._cond.wait_for(lambda: predicate(frozenset(self._alive)), timeout)
-
-    def on_change(self, callback: Callable[[], None]) -> None:
-        with self._cond:
-            self._callbacks.append(callback)
+        ident = self.ident(key)
+        if ident is not None:
+            self.update(lambda ids: ids | {ident} if present else ids - {ident})
 
     def close(self) -> None:
         with self._net.lock:
             if self in self._net.watchers:
                 self._net.watchers.remove(self)
-        with self._cond:
-            self._callbacks.clear()
+        self.forget_callbacks()
 
 
 class MemoryBus:

@@ -29,12 +29,12 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable
-from typing import Any, Generic, TypeVar
+from typing import Any, TypeVar
 
 import msgpack
 
 from runtime.errors import TransportError
-from runtime.transport.base import Handler
+from runtime.transport.base import AliveIds, Handler
 
 T = TypeVar("T", bound=Hashable)
 
@@ -78,53 +78,19 @@ class _Closer:
             fn()
 
 
-class UdpAliveSet(Generic[T]):
+class UdpAliveSet(AliveIds[T]):
     """The ids of the tokens ``<key_prefix>/<id>`` held here or announced by a peer within the lease."""
 
     def __init__(self, owner: UdpTransport, key_prefix: str, parse: Callable[[str], T]) -> None:
+        super().__init__(key_prefix, parse)
         self._owner = owner
-        self.key_prefix = key_prefix.rstrip("/")
-        self._parse = parse
-        self._cond = threading.Condition()
-        self._alive: frozenset[T] = frozenset()
-        self._callbacks: list[Callable[[], None]] = []
-        self.changes = 0
 
     def _refresh(self, keys: Iterable[str]) -> None:
-        ids = set()
-        for key in keys:
-            head, _, rest = key.rpartition("/")
-            if head == self.key_prefix:
-                try:
-                    ids.add(self._parse(rest))
-                except ValueError:
-                    pass
-        new = frozenset(ids)
-        with self._cond:
-            if new == self._alive:
-                return
-            self._alive = new
-            self.changes += 1
-            self._cond.notify_all()
-            callbacks = list(self._callbacks)
-        for cb in callbacks:
-            cb()
-
-    def alive(self) -> frozenset[T]:
-        with self._cond:
-            return self._alive
-
-    def wait_for(self, predicate: Callable[[frozenset[T]], bool], timeout: float) -> bool:
-        with self._cond:
-            return self._cond.wait_for(lambda: predicate(self._alive), timeout)
-
-    def on_change(self, callback: Callable[[], None]) -> None:
-        with self._cond:
-            self._callbacks.append(callback)
+        new = frozenset(i for i in map(self.ident, keys) if i is not None)
+        self.update(lambda _: new)
 
     def close(self) -> None:
-        with self._cond:
-            self._callbacks.clear()
+        self.forget_callbacks()
         self._owner._drop_watch(self)
 
 

@@ -24,13 +24,13 @@ import re
 import threading
 import time
 from collections.abc import Callable, Hashable, Iterable, Sequence
-from typing import Any, Generic, TypeVar
+from typing import Any, TypeVar
 
 import zenoh
 
 from runtime import zenohcfg
 from runtime.errors import TransportError
-from runtime.transport.base import Handler
+from runtime.transport.base import AliveIds, Handler
 
 T = TypeVar("T", bound=Hashable)
 
@@ -519,7 +519,7 @@ def declare_alive(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
         raise TransportError(f"cannot declare liveliness token {key}: {exc}") from None
 
 
-class AliveWatcher(Generic[T]):
+class AliveWatcher(AliveIds[T]):
     """The set of ids whose liveliness token ``<key_prefix>/<id>`` is alive.
 
     Updated on Zenoh's callback thread (the callback only edits a set under a lock);
@@ -534,12 +534,7 @@ class AliveWatcher(Generic[T]):
     ) -> None:
         prefix = key_prefix.rstrip("/")
         _check_key(prefix)
-        self.key_prefix = prefix
-        self._parse = parse
-        self._cond = threading.Condition()
-        self._alive: set[T] = set()
-        self._callbacks: list[Callable[[], None]] = []
-        self.changes = 0
+        super().__init__(prefix, parse)
         try:
             self._sub: zenoh.Subscriber | None = session.liveliness().declare_subscriber(
                 f"{prefix}/*", _direct(self._on_sample), history=True
@@ -548,35 +543,10 @@ class AliveWatcher(Generic[T]):
             raise TransportError(f"cannot watch liveliness under {prefix}: {exc}") from None
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        try:
-            ident = self._parse(str(sample.key_expr)[len(self.key_prefix) + 1 :])
-        except ValueError:
-            return
-        with self._cond:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._alive.add(ident)
-            else:
-                self._alive.discard(ident)
-            self.changes += 1
-            self._cond.notify_all()
-            callbacks = list(self._callbacks)
-        for cb in callbacks:
-            cb()
-
-    def on_change(self, callback: Callable[[], None]) -> None:
-        """Call ``callback()`` after every change, on Zenoh's thread (it must not block)."""
-        with self._cond:
-            self._callbacks.append(callback)
-
-    def alive(self) -> frozenset[T]:
-        """The ids alive right now."""
-        with self._cond:
-            return frozenset(self._alive)
-
-    def wait_for(self, predicate: Callable[[frozenset[T]], bool], timeout: float) -> bool:
-        """Block until ``predicate(alive set)`` holds; False after ``timeout`` [s]."""
-        with self._cond:
-            return self._cond.wait_for(lambda: predicate(frozenset(self._alive)), timeout)
+        ident = self.ident(str(sample.key_expr))
+        if ident is not None:
+            put = sample.kind == zenoh.SampleKind.PUT
+            self.update(lambda ids: ids | {ident} if put else ids - {ident})
 
     def wait_alive(self, ids: Iterable[T], timeout: float) -> bool:
         """Block until every id in ``ids`` is alive; False after ``timeout`` [s]."""
@@ -590,8 +560,7 @@ class AliveWatcher(Generic[T]):
 
     def close(self) -> None:
         sub, self._sub = self._sub, None
-        with self._cond:
-            self._callbacks.clear()
+        self.forget_callbacks()
         _undeclare(sub)
 
 
