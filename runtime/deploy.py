@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -108,27 +109,25 @@ class MissionServer:
         return envelope.encode_control("clock", self._fleet, self.run, {"nonce": nonce, "t_ns": time.time_ns()},
                                        self._key)
 
-    def _on_mission(self, payload: bytes | None) -> bytes | None:
+    def _answer(self, payload: bytes | None, reply: Callable[[bytes], bytes]) -> bytes | None:
+        """``reply(nonce)`` to a query that carries a nonce; a query without one is refused."""
         nonce = query_nonce(payload)
         if nonce is None:
             self.refused += 1
             return None
-        self.served += 1
-        return self.mission_reply(nonce)
+        return reply(nonce)
+
+    def _on_mission(self, payload: bytes | None) -> bytes | None:
+        out = self._answer(payload, self.mission_reply)
+        self.served += out is not None
+        return out
 
     def _on_clock(self, payload: bytes | None) -> bytes | None:
-        nonce = query_nonce(payload)
-        if nonce is None:
-            self.refused += 1
-            return None
-        return self.clock_reply(nonce)
+        return self._answer(payload, self.clock_reply)
 
     def _on_hello(self, payload: bytes | None) -> bytes | None:
-        nonce = query_nonce(payload)
-        if nonce is None:
-            self.refused += 1
-            return None
-        return envelope.encode_control("hello", self._fleet, self.run, {"nonce": nonce}, self._key)
+        return self._answer(payload, lambda nonce: envelope.encode_control(
+            "hello", self._fleet, self.run, {"nonce": nonce}, self._key))
 
     def close(self) -> None:
         servers, self._servers = self._servers, []
