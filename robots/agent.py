@@ -65,7 +65,6 @@ class FormationRobot:
         self._last_u = np.zeros(mission.dims)
         self._last_applied = np.zeros(mission.dims)
         self._telemetry = TELEMETRY in self.plant.capabilities
-        self.deviations: tuple[Any, ...] = ()  # bias, slip, map_offset faults acting now (TickInput.deviations)
         self._k = 0
 
     def reset_estimate(self) -> None:
@@ -85,10 +84,10 @@ class FormationRobot:
         m = self.mission
         i = self.robot_id
         t, neighbours, enabled = inp.t, inp.neighbours, inp.actuators_enabled
-        self.deviations = inp.deviations
+        deviations = inp.deviations  # bias, slip, map_offset acting now
         self._sync_world()
         x_i = self.plant.measure()
-        for f in self.deviations:
+        for f in deviations:
             if f.kind == "map_offset":  # an inaccurate map: the robot believes it is elsewhere
                 x_i = x_i + np.asarray(f.shift, dtype=float)
         ref = m.reference.sample(t)
@@ -107,24 +106,24 @@ class FormationRobot:
             "neighbours": sorted(neighbours),
             **({} if enabled else {"blocked": True}),  # blocked, or stopped for safety
             "u_applied": (applied := u if enabled else np.zeros_like(u)),  # what the actuators got
-            **({"deviation": [f.kind for f in self.deviations]} if self.deviations else {}),
+            **({"deviation": [f.kind for f in deviations]} if deviations else {}),
         }
         if self._telemetry:
             # Where the robot really is, where it believes it is, and (now and then) what it sees.
             record["plant"] = cast(Any, self.plant).telemetry(scan_every=3 if self._k % SCAN_RECORD_TICKS == 0 else 0)
         self._k += 1
-        self.plant.apply(self._deviate(applied), m.sample_time)
+        self.plant.apply(self._deviate(applied, deviations), m.sample_time)
         self._last_u = u
         self._last_applied = applied
         # The record keeps the estimate used at t; the published one is the estimate for t + T.
         self.xh = xh_next
         return TickOutput(publish=self.xh, record=record)
 
-    def _deviate(self, applied: np.ndarray) -> np.ndarray:
-        """The motion the plant makes of the command while a ``bias`` or ``slip`` acts."""
+    def _deviate(self, applied: np.ndarray, deviations: tuple[Any, ...]) -> np.ndarray:
+        """The motion the plant makes of the command while a ``bias`` or ``slip`` of ``deviations`` acts."""
         factor = 1.0
         moved = applied
-        for f in self.deviations:
+        for f in deviations:
             if f.kind == "slip":
                 factor *= f.factor
             elif f.kind == "bias":
