@@ -14,12 +14,9 @@ import yaml
 from robots import fields, mission
 from robots.plants import spec as plant_spec
 from runtime import rundir, schema
-from runtime.agent import AGENT_TICK, tick_record
 from runtime.cli import main
-from runtime.host import RobotHost
-from runtime.recorder import Recorder
-from runtime.transport.memory import MemoryBus
 from tests.conftest import CONFIGS
+from tests.runtime.fleetproc import record_as_agents
 from tests.runtime.test_docs_schema import FRAGMENTS, merged
 
 QUICK = CONFIGS / "quick.yaml"
@@ -117,35 +114,9 @@ def test_a_recorded_mission_keeps_its_values_when_the_defaults_change(tmp_path: 
     assert written(old, tmp_path / "again") == text
 
 
-def agents_recorded(mission_file: Path, run: Path) -> None:
-    """A run directory as the agents of `fleet run` leave it (robots/robot-<i>.mcap and .json),
-    recorded in-process on a memory bus (as tests/runtime/test_nothing_lost.py does)."""
-    from runtime import missionfile
-
-    app, m = missionfile.load(mission_file)
-    (run / "robots").mkdir(parents=True)
-    rundir.write_mission(run, m.resolved())
-    bus = MemoryBus()
-    hosts = [RobotHost(m, app.robot(m, i), bus, i + 1) for i in range(m.n_robots)]
-    recs = [Recorder(run / "robots" / f"robot-{i}.mcap") for i in range(m.n_robots)]
-    for rec in recs:
-        rec.ensure_channel(AGENT_TICK, {"title": "agent tick", "type": "object"})
-    T = m.sample_time
-    for k in range(rundir.mission_ticks(m)):
-        outs = [h.step(k * T) for h in hosts]
-        for h, out in zip(hosts, outs, strict=True):
-            h.publish((k + 1) * T, out, sent=k * T)
-        for h, out, rec in zip(hosts, outs, recs, strict=True):
-            rec.write(AGENT_TICK, k * T, tick_record(k, k * T, 0.0, h, out))
-    for i, (h, rec) in enumerate(zip(hosts, recs, strict=True)):
-        rec.close()
-        rundir.write_json(run / "robots" / f"robot-{i}.json", {"robot": i, "deadline_misses": 0, **h.stats()})
-        h.close()
-
-
 def test_merging_an_old_run_uses_the_mission_it_recorded(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     run = tmp_path / "run"
-    agents_recorded(defaulted_quick(tmp_path), run)
+    record_as_agents(defaulted_quick(tmp_path), run)
     assert main(["merge", str(run)]) == 0
     before = json.loads((run / "summary.json").read_text())
     later_defaults(monkeypatch)

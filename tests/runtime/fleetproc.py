@@ -161,3 +161,33 @@ def experiment1_file(tmp_path: Path, name: str = "e1run", **over: Any) -> Path:
     p = tmp_path / f"{raw['name']}.yaml"
     p.write_text(yaml.safe_dump(raw))
     return p
+
+
+def record_as_agents(mission_file: Path, run: Path) -> None:
+    """A run directory as the agents of `fleet run` leave it (robots/robot-<i>.mcap and .json),
+    recorded in-process on a memory bus."""
+    from runtime import missionfile, rundir
+    from runtime.agent import AGENT_TICK, tick_record
+    from runtime.host import RobotHost
+    from runtime.recorder import Recorder
+    from runtime.transport.memory import MemoryBus
+
+    app, m = missionfile.load(mission_file)
+    (run / "robots").mkdir(parents=True)
+    rundir.write_mission(run, m.resolved())
+    bus = MemoryBus()
+    hosts = [RobotHost(m, app.robot(m, i), bus, i + 1) for i in range(m.n_robots)]
+    recs = [Recorder(run / "robots" / f"robot-{i}.mcap") for i in range(m.n_robots)]
+    for rec in recs:
+        rec.ensure_channel(AGENT_TICK, {"title": "agent tick", "type": "object"})
+    T = m.sample_time
+    for k in range(rundir.mission_ticks(m)):
+        outs = [h.step(k * T) for h in hosts]
+        for h, out in zip(hosts, outs, strict=True):
+            h.publish((k + 1) * T, out, sent=k * T)
+        for h, out, rec in zip(hosts, outs, recs, strict=True):
+            rec.write(AGENT_TICK, k * T, tick_record(k, k * T, 0.0, h, out))
+    for i, (h, rec) in enumerate(zip(hosts, recs, strict=True)):
+        rec.close()
+        rundir.write_json(run / "robots" / f"robot-{i}.json", {"robot": i, "deadline_misses": 0, **h.stats()})
+        h.close()

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from runtime import missionfile, rundir
-from runtime.agent import AGENT_TICK, EXIT_RECORDING, Agent, AgentConfig, StartMessage, tick_record
+from runtime.agent import AGENT_TICK, EXIT_RECORDING, Agent, AgentConfig, StartMessage
 from runtime.cli import main
 from runtime.errors import FleetError
 from runtime.host import RobotHost
@@ -28,6 +28,7 @@ from runtime.recorder import Recorder
 from runtime.runs import load_run, read_messages, recording_complete
 from runtime.transport.memory import MemoryBus
 from tests.conftest import CONFIGS, ROOT
+from tests.runtime.fleetproc import record_as_agents
 from tests.runtime.test_recorder import small_disk
 
 QUICK = CONFIGS / "quick.yaml"
@@ -339,26 +340,8 @@ def test_a_read_only_out_is_one_line(read_only_dir: Path, capsys: pytest.Capture
 def agents_recorded(tmp_path: Path) -> Path:
     """A run directory as the agents of `fleet run` leave it (robots/robot-<i>.mcap and .json),
     recorded in-process on a memory bus, then merged once: a good run.mcap and summary.json."""
-    app, mission = missionfile.load(QUICK)
     run = tmp_path / "run"
-    (run / "robots").mkdir(parents=True)
-    rundir.write_mission(run, mission.resolved())
-    bus = MemoryBus()
-    hosts = [RobotHost(mission, app.robot(mission, i), bus, i + 1) for i in range(mission.n_robots)]
-    recs = [Recorder(run / "robots" / f"robot-{i}.mcap") for i in range(mission.n_robots)]
-    for rec in recs:
-        rec.ensure_channel(AGENT_TICK, {"title": "agent tick", "type": "object"})
-    T = mission.sample_time
-    for k in range(rundir.mission_ticks(mission)):
-        outs = [h.step(k * T) for h in hosts]
-        for h, out in zip(hosts, outs, strict=True):
-            h.publish((k + 1) * T, out, sent=k * T)
-        for h, out, rec in zip(hosts, outs, recs, strict=True):
-            rec.write(AGENT_TICK, k * T, tick_record(k, k * T, 0.0, h, out))
-    for i, (h, rec) in enumerate(zip(hosts, recs, strict=True)):
-        rec.close()
-        rundir.write_json(run / "robots" / f"robot-{i}.json", {"robot": i, "deadline_misses": 0, **h.stats()})
-        h.close()
+    record_as_agents(QUICK, run)
     assert main(["merge", str(run)]) == 0
     assert recording_complete(run / "run.mcap")
     return run
