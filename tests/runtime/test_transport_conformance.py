@@ -24,16 +24,6 @@ KINDS = ["memory", "zenoh-client", "udp"]
 WAIT_S = 10.0  # generous bounds: a busy machine is slow, never wrong
 
 
-@pytest.fixture(scope="module")
-def hub() -> Iterator[Hub]:
-    h = Hub(["udp/127.0.0.1:0"])
-    try:
-        h.wait_ready(5.0)
-        yield h
-    finally:
-        h.close()
-
-
 def _make_pair(kind: str, hub: Callable[[], Hub]) -> tuple[Transport, Transport]:
     if kind == "memory":
         bus = MemoryBus(depth=256)

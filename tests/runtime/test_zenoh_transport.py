@@ -47,16 +47,6 @@ def cfg_value(config: zenoh.Config, key: str):
     return json.loads(config.get_json(key))
 
 
-@pytest.fixture(scope="module")
-def hub() -> Iterator[Hub]:
-    h = Hub(["udp/127.0.0.1:0"])
-    try:
-        h.wait_ready(5.0)
-        yield h
-    finally:
-        h.close()
-
-
 @pytest.fixture
 def clients(hub: Hub) -> Iterator[Callable[..., ZenohTransport]]:
     """Factory of client transports connected to the hub; all closed at teardown."""
