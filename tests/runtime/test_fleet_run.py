@@ -57,6 +57,17 @@ def used_ages(run_dir: Path, n: int) -> np.ndarray:
     return np.asarray(ages)
 
 
+def every_estimate_on_time(run_dir: Path, n: int) -> bool:
+    """Every robot ticked every tick (none held) with every in-neighbour's estimate of that tick:
+    none older (``ages``), none missing. Only then must a run equal fleet sim to the bit."""
+    for i in range(n):
+        for _t, _s, msg in read_messages(run_dir / "robots" / f"robot-{i}.mcap"):
+            held = msg["lateness"] is None or not math.isfinite(msg["lateness"])  # NaN is recorded as null
+            if held or msg["missing"] or any(abs(a) >= 1e-9 for a in msg["ages"]):
+                return False
+    return True
+
+
 def fault_patterns(run_dir: Path, n: int) -> dict[tuple[str, int], dict[int, tuple[int, int, int, int]]]:
     """(link ``"j->i"``, incarnation of robot i) -> {messages offered: (dropped for loss,
     burst, partition, duplicated) among them}, from every ``/robot/<i>/link`` record."""
@@ -515,8 +526,7 @@ def test_a_biased_robot_under_run_leaves_its_twin_as_in_sim(tmp_path: Path) -> N
     push = np.linalg.norm(d_sim, axis=1)
     assert push[ts < 10.0].max() == 0.0
     assert push.max() > 0.05
-    ages = used_ages(out, 5)
-    if float(np.mean(np.abs(ages) < 1e-9)) == 1.0:
+    if every_estimate_on_time(out, 5):
         assert np.array_equal(xr, xs)
     else:
         assert np.abs(d_run - d_sim).max() < 0.25 * push.max()
