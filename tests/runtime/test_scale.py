@@ -111,9 +111,14 @@ def test_the_hub_asks_to_run_ahead_of_the_robots(tmp_path: Path) -> None:
             group = Path(f"/proc/{hub.pid}/autogroup").read_text()
         except OSError:
             group = ""
-        if group:  # autogroup scheduling: the weight is the group's
+        if group.strip():  # autogroup scheduling: the weight is the group's
             assert group.split()[-1] == str(HUB_NICE), group
-            assert Path("/proc/self/autogroup").read_text().split()[-1] != str(HUB_NICE)
+            # The hub's group is its own: ours keeps its niceness. A process in a task
+            # group that is not an autogroup (a cgroup, as on CI) reads an empty file.
+            ours = Path("/proc/self/autogroup").read_text().split()
+            if ours:
+                assert ours[-1] != str(HUB_NICE), ours
+            assert os.getsid(hub.pid) != os.getsid(0), "the hub shares our session, so our autogroup"
         else:
             assert os.getpriority(os.PRIO_PROCESS, hub.pid) == HUB_NICE
     finally:
