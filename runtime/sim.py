@@ -189,11 +189,12 @@ class _Fleet:
 
 def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | None = None,
              summarize: bool = True, live: Any = None, pace: float = 0.0,
-             view_options: dict[str, Any] | None = None) -> SimResult:
+             view_options: dict[str, Any] | None = None, scene: bool = True) -> SimResult:
     """Run ``mission`` to its end, write its run directory, return its summary.
 
     ``live``: a :class:`runtime.view.LiveServer` to show the run on; ``pace``: mission seconds
-    per wall second (0: as fast as it goes)."""
+    per wall second (0: as fast as it goes); ``scene``: write the application's scene into
+    run.mcap (campaign cases do not: see docs/campaigns.md)."""
     t_wall = time.perf_counter()
     run_dir.mkdir(parents=True, exist_ok=True)
     rundir.write_mission(run_dir, mission.resolved())
@@ -202,7 +203,8 @@ def simulate(app: App, mission: MissionLike, run_dir: Path, *, progress: bool | 
     channels = runtime_channels(app, mission)
     with Recorder(run_dir / "run.mcap", channels) as rec, \
             LazyProgress(spec.timing.duration, f"sim {mission.name}", enabled=progress) as bar:
-        attach_scene(app, mission, rec, channels, live=live, pace=wall_pacer(pace), **(view_options or {}))  # the scene in run.mcap
+        if scene or live is not None:  # the scene in run.mcap
+            attach_scene(app, mission, rec, channels, live=live, pace=wall_pacer(pace), **(view_options or {}))
         rec.add_metadata("run", {"mode": "sim", "mission": mission.name, "fleet": mission.fleet,
                                  "seed": str(mission.seed)})
         fleet = _Fleet(app, mission, rec, bar)

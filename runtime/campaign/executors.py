@@ -78,7 +78,9 @@ def sim_case(raw: dict[str, Any], source: str, run_dir: str) -> dict[str, Any]:
     try:
         app = load_app(raw.get("app"))
         mission = app.load_mission(raw, source)
-        simulate(app, mission, Path(run_dir), progress=False)
+        # No scene: a case is read by the tables, and the scene would triple its file and
+        # cost a third of its time (docs/campaigns.md); `fleet sim <case>/mission.yaml` has it.
+        simulate(app, mission, Path(run_dir), progress=False, scene=False)
     except Exception as exc:
         Path(run_dir).mkdir(parents=True, exist_ok=True)
         (Path(run_dir) / "error.txt").write_text(traceback.format_exc())

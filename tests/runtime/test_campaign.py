@@ -454,6 +454,15 @@ def test_small_campaign_writes_runs_tables_and_figures(tmp_path: Path, fleet: An
         assert float(r["input_peak"]) == s["inputs"]["peak"]
         net = s.get("network") or {}
         assert int(r["net.offered"]) == int(net.get("offered") or 0)
+    # A case records the documented JSON channels but not the 3D scene (docs/campaigns.md).
+    from mcap.reader import make_reader
+
+    with open(root / labels[0] / "run.mcap", "rb") as f:
+        summary_ = make_reader(f).get_summary()
+    assert summary_ is not None
+    topics = {c.topic for c in summary_.channels.values()}
+    assert {"/fleet/topology", "/robot/0/state"} <= topics, sorted(topics)
+    assert not [t for t in topics if t.startswith("/scene/") or t == "/tf"], sorted(topics)
     # The overrides reached the simulation: without noise the seed changes nothing,
     # with noise each seed draws its own measurements.
     est = [float(r["estimation_error.settled_max"]) for r in rows]
@@ -631,10 +640,16 @@ def test_a_bad_reference_override_names_the_campaign_field(tmp_path: Path, fleet
 def test_shipped_unequal_gain_campaign_shows_a_benefit_of_communication(tmp_path: Path) -> None:
     """configs/campaigns/blocked_unequal.yaml: with k_1c < k_2c and a blocked robot, the
     links lower the formation error by more than the spread over seeds (docs/faults.md)."""
-    res = campaign.run_campaign(campaign.CampaignConfig(CAMPAIGNS / "blocked_unequal.yaml",
-                                                        out=tmp_path, jobs=2, progress=False))
+    # The shipped file, with the two loss values this test reads (0.3 and 0.6 lie between).
+    shipped = yaml.safe_load((CAMPAIGNS / "blocked_unequal.yaml").read_text())
+    assert shipped["grid"]["network.loss"] == [0.0, 0.3, 0.6, 0.9]
+    body = {**shipped, "base": str((CAMPAIGNS / shipped["base"]).resolve()),
+            "grid": {**shipped["grid"], "network.loss": [0.0, 0.9]}}
+    path = tmp_path / "blocked_unequal.yaml"
+    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    res = campaign.run_campaign(campaign.CampaignConfig(path, out=tmp_path / "out", jobs=2, progress=False))
     assert res.exit_code == 0, [o.error for o in res.failed]
-    root = tmp_path / "blocked_unequal"
+    root = tmp_path / "out" / "blocked_unequal"
     rows = read_csv(root / "results.csv")
     assert {r["seed"] for r in rows} == {"1", "2", "3"}
 
