@@ -2,9 +2,11 @@
 
 A transport moves opaque byte payloads on exact string keys and offers four services:
 
-- **publish / subscribe**: best effort. Receiving is by polling: a subscription buffers
+- **publish / subscribe**: best effort. Receiving is by draining: a subscription buffers
   what arrives and :meth:`Subscription.drain` hands it over once per tick, so a
-  sampled-data loop never blocks and never runs user code on a network thread.
+  sampled-data loop never blocks and never runs user code on a network thread. A
+  subscriber that waits for a message rather than ticking (an agent's wait for the start)
+  passes ``notify``, called after each payload is buffered, to wake up on.
   Payloads of one sender on one key arrive in the order they were sent (or not at all).
 - **liveliness**: :meth:`Transport.declare_alive` holds a token under a key while the
   process lives; :meth:`Transport.watch_alive` follows the set of tokens under a prefix
@@ -94,6 +96,12 @@ class PubSub(Protocol):
 
 
 class Transport(PubSub, Protocol):
+
+    def subscribe(self, key: str, notify: Callable[[], None] | None = None) -> Subscription:
+        """Start buffering payloads published on ``key`` (an exact key, no wildcards); with ``notify``,
+        call ``notify()`` after each one is buffered (on the transport's thread: it must not block;
+        :func:`runtime.clock.threadsafe_set` is the usual one)."""
+        ...
 
     def declare_alive(self, key: str) -> Closable:
         """Hold the liveliness token ``key`` until it is closed."""

@@ -39,13 +39,16 @@ class _Network:
 
 
 class MemorySubscription:
-    def __init__(self, bus: MemoryBus, key: str, depth: int) -> None:
+    def __init__(self, bus: MemoryBus, key: str, depth: int, notify: Callable[[], None] | None = None) -> None:
         self.key = key
         self._bus = bus
         self._queue: deque[bytes] = deque(maxlen=depth)
+        self._notify = notify
 
     def _put(self, payload: bytes) -> None:
         self._queue.append(payload)
+        if self._notify is not None:
+            self._notify()
 
     def drain(self) -> list[bytes]:
         items = list(self._queue)
@@ -135,8 +138,8 @@ class MemoryBus:
     def declare(self, key: str) -> None:
         pass
 
-    def subscribe(self, key: str) -> MemorySubscription:
-        sub = MemorySubscription(self, key, self.depth)
+    def subscribe(self, key: str, notify: Callable[[], None] | None = None) -> MemorySubscription:
+        sub = MemorySubscription(self, key, self.depth, notify)
         self._net.subs[key].append(sub)
         self._owned.append(sub)
         return sub

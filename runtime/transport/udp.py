@@ -50,13 +50,16 @@ Address = tuple[str, int]
 
 
 class UdpSubscription:
-    def __init__(self, owner: UdpTransport, key: str, depth: int) -> None:
+    def __init__(self, owner: UdpTransport, key: str, depth: int, notify: Callable[[], None] | None = None) -> None:
         self.key = key
         self._owner = owner
         self._queue: deque[bytes] = deque(maxlen=depth)
+        self._notify = notify
 
     def _put(self, payload: bytes) -> None:
         self._queue.append(payload)  # deque appends are atomic: the receive thread never waits
+        if self._notify is not None:
+            self._notify()
 
     def drain(self) -> list[bytes]:
         out = []
@@ -181,10 +184,10 @@ class UdpTransport:
     def declare(self, key: str) -> None:
         pass
 
-    def subscribe(self, key: str) -> UdpSubscription:
+    def subscribe(self, key: str, notify: Callable[[], None] | None = None) -> UdpSubscription:
         if self._closed.is_set():
             raise TransportError(f"subscribe to {key}: the transport is closed")
-        sub = UdpSubscription(self, key, self.depth)
+        sub = UdpSubscription(self, key, self.depth, notify)
         with self._lock:
             self._subs.setdefault(key, []).append(sub)
         return sub

@@ -23,6 +23,7 @@ import json
 import re
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Sequence
 from typing import Any, TypeVar
 
@@ -162,14 +163,29 @@ def _check_key(key: str) -> None:
 
 
 class ZenohSubscription:
-    """Buffers payloads of one key in a Zenoh ring channel; :meth:`drain` empties it."""
+    """Buffers payloads of one key in a Zenoh ring channel; :meth:`drain` empties it.
 
-    def __init__(self, session: zenoh.Session, key: str, depth: int) -> None:
+    With ``notify``, the payloads go into a bounded deque of ours instead, from a direct callback
+    that then calls ``notify()`` (on Zenoh's thread)."""
+
+    def __init__(self, session: zenoh.Session, key: str, depth: int,
+                 notify: Callable[[], None] | None = None) -> None:
         self.key = key
+        self._queue: deque[bytes] | None = None
         try:
-            self._sub: zenoh.Subscriber | None = session.declare_subscriber(
-                key, zenoh.handlers.RingChannel(depth)
-            )
+            if notify is None:
+                self._sub: zenoh.Subscriber | None = session.declare_subscriber(
+                    key, zenoh.handlers.RingChannel(depth)
+                )
+            else:
+                queue: deque[bytes] = deque(maxlen=depth)
+                self._queue = queue
+
+                def arrived(sample: zenoh.Sample) -> None:
+                    queue.append(sample.payload.to_bytes())  # atomic: Zenoh's thread never waits
+                    notify()
+
+                self._sub = session.declare_subscriber(key, _direct(arrived))
         except zenoh.ZError as exc:
             raise TransportError(f"cannot subscribe to {key}: {exc}") from None
 
@@ -177,6 +193,10 @@ class ZenohSubscription:
         """Every payload received since the last call, oldest first. Never blocks."""
         sub = self._sub
         out: list[bytes] = []
+        if self._queue is not None:
+            while self._queue:
+                out.append(self._queue.popleft())
+            return out
         if sub is None:
             return out
         try:
@@ -261,12 +281,12 @@ class ZenohTransport:
         the publisher believing nobody subscribes)."""
         self._publisher(key)
 
-    def subscribe(self, key: str) -> ZenohSubscription:
-        """Start buffering payloads published on the exact key ``key``."""
+    def subscribe(self, key: str, notify: Callable[[], None] | None = None) -> ZenohSubscription:
+        """Start buffering payloads published on the exact key ``key`` (``notify()`` after each)."""
         if self._closed:
             raise TransportError(f"subscribe to {key}: the transport is closed")
         _check_key(key)
-        sub = ZenohSubscription(self.session, key, self.depth)
+        sub = ZenohSubscription(self.session, key, self.depth, notify)
         self._subs.append(sub)
         return sub
 

@@ -109,6 +109,35 @@ def test_one_senders_messages_arrive_in_order(pair: tuple[Transport, Transport])
     assert len(got) >= n // 2  # best effort on loopback still delivers most
 
 
+def test_a_notified_subscription_is_told_after_each_payload_is_buffered(pair: tuple[Transport, Transport]) -> None:
+    """``subscribe(key, notify)``: one call per payload, each after its payload is there to drain, so
+    a waiter that drains, then waits for the next call, never misses one."""
+    a, b = pair
+    lock = threading.Lock()
+    counts = {"calls": 0, "drained": 0, "short": 0}
+    got: list[bytes] = []
+
+    def notify() -> None:
+        with lock:
+            counts["calls"] += 1
+            items = sub.drain()
+            got.extend(items)
+            counts["drained"] += len(items)
+            counts["short"] += counts["drained"] < counts["calls"]  # called before its payload was there
+
+    with lock:
+        sub = b.subscribe("conf/notify", notify=notify)
+    _until(lambda: bool(a.publish("conf/notify", b"warm-up")) or bool(got), "first notified delivery")
+    for k in range(5):
+        a.publish("conf/notify", bytes([k]))
+    _until(lambda: bytes([4]) in got, "the last message")
+    with lock:
+        assert counts["short"] == 0
+        assert counts["calls"] == counts["drained"] == len(got)
+        mine = [p for p in got if p != b"warm-up"]
+        assert mine == sorted(mine) and mine[-1] == bytes([4])
+
+
 def test_liveliness_tokens_appear_and_disappear(pair: tuple[Transport, Transport]) -> None:
     a, b = pair
     watch = b.watch_alive("conf/alive", int)
