@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import math
+import threading
 
 import pytest
 
-from runtime.clock import LockstepClock, SteppedClock, WallClock
+from runtime.clock import Event, LockstepClock, SteppedClock, WallClock, threadsafe_set
 
 
 def test_lockstep_wakes_by_time_then_order_and_only_once_everyone_waits():
@@ -114,3 +116,79 @@ def test_the_wall_clock_reads_unix_time_and_waits_until_a_time():
     unix, before, after = asyncio.run(main())
     assert abs(before - 2.0 - unix) < 1.0  # unix time, shifted by the offset
     assert after >= before + 0.01
+
+
+def test_lockstep_wait_wakes_on_a_set_event_at_the_same_time_or_at_its_deadline():
+    """A participant waiting on an event is waiting: time moves on without it, and the event set by
+    another participant wakes it before time moves on again; with no event, its deadline wakes it."""
+    clock = LockstepClock(start=0.0)
+    ev, never = Event(), Event()
+    seen: list[tuple[str, float, bool]] = []
+
+    async def waiter() -> None:
+        for name, events, until in (("event", [ev, never], 100.0), ("deadline", [never], 7.0),
+                                    ("forever", [ev], math.inf)):  # ev is set already: at once
+            got = await clock.wait(events, until)
+            seen.append((name, clock.now(), got))
+
+    async def setter() -> None:
+        await clock.sleep_until(3.0)
+        ev.set()
+        await clock.sleep_until(3.0)  # a sleep that would let time move on if the waiter did not run
+        seen.append(("setter", clock.now(), True))
+
+    async def main() -> None:
+        clock.join()
+        clock.join()
+        await asyncio.gather(clock.participant(waiter()), clock.participant(setter()))
+
+    asyncio.run(asyncio.wait_for(main(), 10))
+    assert seen == [("event", 3.0, True), ("setter", 3.0, True), ("deadline", 7.0, False), ("forever", 7.0, True)]
+
+
+def test_lockstep_wait_refuses_a_plain_asyncio_event():
+    clock = LockstepClock()
+
+    async def main() -> None:
+        await clock.wait([asyncio.Event()], until=1.0)
+
+    with pytest.raises(TypeError, match="runtime.clock.Event"):
+        asyncio.run(main())
+
+
+def test_an_event_set_from_another_thread_wakes_a_wall_clock_wait():
+    async def main() -> tuple[bool, bool]:
+        loop = asyncio.get_running_loop()
+        clock = WallClock()
+        ev = Event()
+        wake = threadsafe_set(ev, loop)
+        threading.Thread(target=wake).start()
+        got = await clock.wait([ev], until=clock.now() + 30.0)
+        timed_out = await clock.wait([Event()], until=clock.now() + 0.01)
+        return got, timed_out
+
+    assert asyncio.run(main()) == (True, False)
+
+
+def test_outside_lets_time_go_on_while_a_participant_waits_on_something_else():
+    clock = LockstepClock()
+    order: list[tuple[str, float]] = []
+
+    async def ticker() -> None:
+        for t in (1.0, 2.0, 3.0):
+            await clock.sleep_until(t)
+        order.append(("ticker done", clock.now()))
+
+    async def main() -> None:
+        clock.join()
+        tick = asyncio.ensure_future(clock.participant(ticker()))
+        clock.join()
+
+        async def me() -> None:
+            await clock.outside(tick)  # would deadlock if the clock waited for this participant
+            order.append(("me", clock.now()))
+
+        await clock.participant(me())
+
+    asyncio.run(asyncio.wait_for(main(), 10))
+    assert order == [("ticker done", 3.0), ("me", 3.0)]
