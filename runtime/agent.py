@@ -5,7 +5,8 @@ liveliness token, waits for the launcher's start message, then ticks on a
 drift-free schedule: tick k is due at wall time ``t0 + k * T / speed`` (never a
 ``sleep(T)`` in a loop), and how late each tick woke is recorded. Each tick runs
 the same :class:`runtime.host.RobotHost` step as ``fleet sim``. Zenoh callbacks
-never run our code: subscriptions are ring channels drained once per tick.
+never run the robot's code: its subscriptions are ring channels drained once per tick;
+the start and stop subscriptions only wake the wait for the start (no polling).
 
 Everything the robot does is written to its own recording as it goes
 (``robots/robot-<i>.mcap`` in the run directory, flushed every tick), so a killed
@@ -38,7 +39,7 @@ import numpy as np
 
 from runtime import envelope, keys, missionfile, rundir
 from runtime.app import App, MissionLike
-from runtime.clock import Clock, WallClock
+from runtime.clock import Event, LoopClock, WallClock, threadsafe_set
 from runtime.envelope import Reject
 from runtime.errors import FleetError, TransportError
 from runtime.host import RobotHost, TickEvent, tick_record
@@ -275,7 +276,7 @@ class Agent:
         self.robot_id = cfg.robot_id
         self.clock: Any = None
         self.incarnation = secrets.randbits(62) + 1
-        self.stop = asyncio.Event()
+        self.stop = Event()
         self.stats = TickStats()
         self.start: StartMessage | None = None
         self.run_id: int | None = None  # the run id, once known (from the clock reply or the start)
@@ -295,11 +296,13 @@ class Agent:
         self._pipe: ParentPipe | None = None
         self._host_stats: Any = dict  # the host's counters for robot-<i>.json, once there is a host
         self._stack = contextlib.AsyncExitStack()
-        self._clock: Clock | None = None  # the robot loop's clock (None: the wall clock, made at the start)
+        self._clock: LoopClock | None = None  # the robot loop's clock (None: the wall clock, made at the start)
+        self._control = Event()  # a start or stop came, or the launcher's token changed (while waiting to start)
+        self._control_wake: Any = None  # sets _control from the transport's thread, once the start wait is armed
         self._owns_transport = True
 
     @classmethod
-    def in_process(cls, cfg: AgentConfig, transport: Any, clock: Clock) -> Agent:
+    def in_process(cls, cfg: AgentConfig, transport: Any, clock: LoopClock) -> Agent:
         """An agent on ``transport`` and ``clock``, wired as a robot process wires itself on Zenoh
         (no session, liveliness, clock measurement or launcher pipe); the transport stays open."""
         agent = cls(cfg)
@@ -398,14 +401,22 @@ class Agent:
         self._make_robot(stack)
         if not self.cfg.supervised:  # followed for --launcher-timeout, and while serving the recording
             self._launcher_watch = transport.watch_alive(keys.launcher_key(fleet).rsplit("/", 1)[0], str)
+            self._launcher_watch.on_change(self._on_control)  # the start wait judges its absence anew
         # Liveliness last: once the launcher sees us, every subscription is in place.
         self._token = transport.declare_alive(keys.alive_key(fleet, self.robot_id))
         log.info("robot %d alive (incarnation %x)", self.robot_id, self.incarnation)
 
     def _subscribe_control(self) -> None:
         fleet = self.mission.fleet
-        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"))
-        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"))
+        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"), notify=self._on_control)
+        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"), notify=self._on_control)
+
+    def _on_control(self) -> None:
+        """A start or stop was buffered, or the launcher's token came or went (on the transport's
+        thread): wake the start wait. Before the wait is armed nobody waits: it drains first."""
+        wake = self._control_wake
+        if wake is not None:
+            wake()
 
     def _make_robot(self, stack: contextlib.AsyncExitStack) -> None:
         """The robot's program on its host (closed by ``stack``), and its recording."""
@@ -591,23 +602,37 @@ class Agent:
             self._launcher_seen = now
         return None if self._launcher_seen is None else now - self._launcher_seen
 
-    async def _wait_start(self, clock: Clock | None = None) -> StartMessage | None:
+    async def _wait_start(self, clock: LoopClock | None = None) -> StartMessage | None:
+        """The launcher's start; None if told to stop first. Woken by what arrives (a start, a stop,
+        the launcher's token coming or going), not by a timer: TransportError after start_timeout."""
         clock = clock or self._clock or WallClock()
+        self._control_wake = threadsafe_set(self._control, asyncio.get_running_loop())
         deadline = clock.now() + self.cfg.start_timeout
-        while clock.now() < deadline and not self._stop_requested():
-            for payload in self._start_sub.drain():
-                try:
-                    msg = accept_start(payload, self.mission.fleet, self.cfg.fleet_key, self.run_id,
-                                       self._launcher_now_ns())
-                except Reject as rej:
-                    self._control_rejected("start", rej)
-                    continue
-                self.run_id = msg.run
-                self.host.bind_run(msg.run)
-                return msg
-            await clock.sleep_until(clock.now() + 0.02)
-        if self.stop.is_set():
-            return None
+        try:
+            while True:
+                self._control.clear()  # before looking: what comes meanwhile sets it again
+                if self._stop_requested():
+                    return None
+                for payload in self._start_sub.drain():
+                    try:
+                        msg = accept_start(payload, self.mission.fleet, self.cfg.fleet_key, self.run_id,
+                                           self._launcher_now_ns())
+                    except Reject as rej:
+                        self._control_rejected("start", rej)
+                        continue
+                    self.run_id = msg.run
+                    self.host.bind_run(msg.run)
+                    return msg
+                now = clock.now()
+                if now >= deadline:
+                    break
+                until, limit = deadline, self.cfg.launcher_timeout
+                gone = self._launcher_absence() if limit is not None else None
+                if limit is not None and gone is not None and gone > 0:  # look again once gone too long
+                    until = min(until, now + limit - gone + 1e-3)
+                await clock.wait([self._control, self.stop], until)
+        finally:
+            self._control_wake = None
         raise TransportError(f"robot {self.robot_id}: no start message on "
                              f"{keys.ctl_key(self.mission.fleet, 'start')} within {self.cfg.start_timeout:g} s")
 
