@@ -102,7 +102,7 @@ class LoopClock(Clock, Protocol):
         """One more participant (call before creating its task: see :meth:`participant`)."""
         ...
 
-    def participant(self, aw: Awaitable[R]) -> Awaitable[R]:
+    def participant(self, aw: Awaitable[R]) -> Coroutine[Any, Any, R]:
         """Await ``aw`` as the participant that has just :meth:`join` ed; leave when it ends."""
         ...
 
@@ -132,13 +132,29 @@ class WallClock:
     async def wait(self, events: Sequence[Event], until: float = math.inf) -> bool:
         if any(e.is_set() for e in events):
             return True
-        timeout = None if until == math.inf else max(0.0, until - self.now())
-        waits = [asyncio.ensure_future(e.wait()) for e in events]
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+        def woken(_: object = None) -> None:
+            if not fut.done():
+                fut.set_result(None)
+
+        ours = [e for e in events if isinstance(e, Event)]  # woken by their set(): no task per wait
+        helpers = [asyncio.ensure_future(e.wait()) for e in events if not isinstance(e, Event)]
+        for e in ours:
+            e._hooks.append(woken)
+        for h in helpers:
+            h.add_done_callback(woken)
         try:
-            await asyncio.wait(waits, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            async with asyncio.timeout(None if until == math.inf else max(0.0, until - self.now())):
+                await fut
+        except TimeoutError:
+            pass
         finally:
-            for w in waits:
-                w.cancel()
+            for e in ours:
+                with contextlib.suppress(ValueError):
+                    e._hooks.remove(woken)
+            for h in helpers:
+                h.cancel()
         return any(e.is_set() for e in events)
 
     def join(self) -> None:
@@ -276,7 +292,7 @@ class OrderedClock:
     def join(self) -> None:
         self.clock.join()
 
-    def participant(self, aw: Awaitable[R]) -> Awaitable[R]:
+    def participant(self, aw: Awaitable[R]) -> Coroutine[Any, Any, R]:
         return self.clock.participant(aw)
 
     def outside(self, aw: Awaitable[R]) -> Awaitable[R]:

@@ -18,6 +18,12 @@ run is a TaskGroup of named loops (start repeater, supervision, children, liveli
 fault injection, progress, end); waits are on events (a liveliness change from the
 transport, a child's exit from its pidfd, a signal), not polls. Signals are handled
 on the event loop (``loop.add_signal_handler``) until the run directory is written.
+
+Every loop reads and waits on the launcher's clock (a :class:`runtime.clock.LoopClock`: the
+wall clock, or a lockstep clock in tests) and talks to the robots only through its
+transport: ``Launcher(cfg, transport=bus, clock=clock)`` runs the same loops over an
+in-memory bus with real agents in the same process, deterministically, with no processes
+(tests/runtime/test_launcher_loop.py).
 """
 
 from __future__ import annotations
@@ -43,12 +49,15 @@ from runtime.agent import EXIT_LAUNCHER_GONE as AGENT_EXIT_LAUNCHER_GONE
 from runtime.agent import EXIT_RECORDING as AGENT_EXIT_RECORDING
 from runtime.agent import LAUNCHER_PID_ENV, START_REPEAT_S, StartMessage, stop_payload
 from runtime.app import App, MissionLike
+from runtime.clock import Event, LoopClock, WallClock, threadsafe_set
 from runtime.deploy import MissionServer
 from runtime.errors import FleetError
 from runtime.progress import LazyProgress
 from runtime.transport.base import Transport
 
 STOP_GRACE_S = 1.5  # SIGTERM, then SIGKILL after this: every child is gone within 2 s
+BEAT_S = 0.1
+"""The supervision loop looks at the hub (and the progress line is redrawn) this often [s]."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +90,9 @@ class RunConfig:
     """A :class:`runtime.view.LiveServer`: the launcher follows the robots' recordings and shows
     the fleet on it (``fleet run --view``)."""
     view_options: dict[str, Any] = field(default_factory=dict)
+    fetch_timeout: float | None = None
+    """How long to wait for the remote robots' recordings at the end [s]; None: 15 s plus 0.2 s per
+    remote robot."""
 
 
 @dataclass
@@ -149,8 +161,18 @@ EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_DATA, EXIT_INTERRUPTED = 0, 1, 2, 3, 13
 
 
 class Launcher:
-    def __init__(self, cfg: RunConfig) -> None:
+    """``fleet run``: ``await Launcher(cfg).main()``.
+
+    ``transport`` and ``clock`` replace the hub and the wall clock: the launcher then opens no hub
+    and talks to the fleet only through ``transport`` (which it closes at the end), and its loops
+    read and wait on ``clock`` (e.g. a :class:`runtime.clock.LockstepClock`'s participant).
+    """
+
+    def __init__(self, cfg: RunConfig, *, transport: Transport | None = None,
+                 clock: LoopClock | None = None) -> None:
         self.cfg = cfg
+        self._given_transport = transport
+        self._clock = clock
         self.app: App
         self.mission: MissionLike
         self.app, self.mission = missionfile.load(cfg.mission)
@@ -166,19 +188,19 @@ class Launcher:
         if bad:
             raise FleetError(f"--only: robot {bad[0]} does not exist (robots.count is {n})")
         self.local = only
-        self.stop = asyncio.Event()
+        self.stop = Event()
         """Set by SIGINT or SIGTERM: the run stops (every loop is cancelled, the children are stopped)."""
         self.interrupted = False
         self.started = False
         self._stack = contextlib.AsyncExitStack()
-        self._alive_changed = asyncio.Event()  # a liveliness token came or went (set from the transport)
-        self._child_exit = asyncio.Event()  # a child process exited (set from its pidfd)
-        self._reconnected = asyncio.Event()  # the launcher's transport reaches its hub
-        self._beat = asyncio.Event()  # the supervision loop has just looked at the hub
+        self._alive_changed = Event()  # a liveliness token came or went (set from the transport)
+        self._child_exit = Event()  # a child process exited (set from its pidfd)
+        self._reconnected = Event()  # the launcher's transport reaches its hub
+        self._beat = Event()  # the supervision loop has just looked at the hub
         self._pidfds: set[int] = set()
         self._connected = True
-        self._settle_until = 0.0  # monotonic: liveliness is not judged before (the session is coming back)
-        self._last_beat = time.monotonic()
+        self._settle_until = 0.0  # clock time: liveliness is not judged before (the session is coming back)
+        self._last_beat = 0.0  # clock time the loops last ran (set at the start of the supervision)
         self._pending: list[Any] = []  # robot faults still to inject, in time order
         self._conts: list[tuple[float, int]] = []  # (mission time, robot) of SIGCONTs due
         self.children: dict[int, Child] = {}
@@ -199,6 +221,18 @@ class Launcher:
         self.standby: dict[tuple[int, int], Child] = {}  # (robot, restart) -> a process ready to take over
         self._next_hub_check = 0.0
         self._hub_cpu: tuple[float, tuple[str, float] | None] | None = None
+
+    @property
+    def clock(self) -> LoopClock:
+        """What the loops read and wait on: the given clock, else the wall clock (made on first use,
+        on the event loop)."""
+        if self._clock is None:
+            self._clock = WallClock()
+        return self._clock
+
+    def _now_ns(self) -> int:
+        """The launcher's clock in ns: what it stamps its start and stop with."""
+        return int(self.clock.now() * 1e9)
 
     def say(self, text: str) -> None:
         self.events.append(text)
@@ -256,6 +290,7 @@ class Launcher:
         from runtime.hubproc import HUB_LEASE_MS, HubProcess
 
         m = self.mission
+        _ = self.clock  # made here, on the event loop (the wind-down reads it on a thread)
         run_dir = rundir.new_run_dir(m.name, self.cfg.out)  # locked for this process (one run per --out)
         self.run_dir = run_dir
         rundir.check_free_space(run_dir, m, robot_recordings=True)
@@ -264,7 +299,9 @@ class Launcher:
         (run_dir / "robots").mkdir(exist_ok=True)  # the recordings, local or fetched (or copied) from other hosts
         self._t_launch = time.monotonic()
         self.run_id = auth.new_run_id()  # binds every start, stop and reply to this run
-        if self.cfg.router:
+        if self._given_transport is not None:  # the fleet is on this transport (e.g. in-process)
+            hub, endpoint = self._given_transport, "in-process"
+        elif self.cfg.router:
             hub, endpoint = await asyncio.to_thread(connect_launcher, self.cfg.router, self._security("launcher"),
                                                     self.cfg.zenoh_config)
         else:
@@ -284,17 +321,18 @@ class Launcher:
         hub.declare_alive(keys.launcher_key(m.fleet))  # robots follow it; closed with the transport
         loop = asyncio.get_running_loop()
         self.watcher = hub.watch_alive(f"fleet/{m.fleet}/alive", int)
-        self.watcher.on_change(lambda: _set_threadsafe(loop, self._alive_changed))
+        self.watcher.on_change(threadsafe_set(self._alive_changed, loop))
         self.status = {i: hub.subscribe(keys.status_key(m.fleet, i)) for i in range(m.n_robots)}
         self.run_dir, self.hub_endpoint, self.mission_file = run_dir, endpoint, mission_file
         stack.callback(self._unwatch_exits)
         stack.push_async_callback(self._wind_down)  # first of all at the end: the children stop
 
     async def _wind_down(self) -> None:
-        """The robots are told to stop, then signalled; remote robots' recordings are fetched."""
+        """The robots are told to stop, then signalled; remote robots' recordings are fetched (a wait
+        on the robots, outside the launcher's clock: they run on meanwhile)."""
         await asyncio.to_thread(self._stop_children, self.hub)
         if self.started:
-            await asyncio.to_thread(self._fetch_remote, self.hub)
+            await self.clock.outside(asyncio.to_thread(self._fetch_remote, self.hub))
 
     async def run(self) -> int:
         """Spawn the local robots, wait until every robot is alive, start, supervise; the exit code."""
@@ -309,7 +347,7 @@ class Launcher:
             return EXIT_FAILED if not self.interrupted else EXIT_INTERRUPTED
         self.timing["all_alive_s"] = time.monotonic() - self._t_launch
         self._spawn_standbys(mission_file, endpoint, run_dir)
-        t0_ns = time.time_ns() + int(self.cfg.start_lead * 1e9)
+        t0_ns = self._now_ns() + int(self.cfg.start_lead * 1e9)
         start = StartMessage(t0_ns, self.cfg.speed, self.cfg.stagger, run=self.run_id)
         self.timing["launch_to_start_s"] = self.timing["all_alive_s"] + self.cfg.start_lead
         self.say(f"fleet run {m.name}: {m.n_robots} robots alive "
@@ -398,10 +436,11 @@ class Launcher:
         remote = [i for i in range(self.mission.n_robots) if i not in self.local]
         if not remote or self.run_dir is None:
             return
-        deadline = time.monotonic() + 15.0 + 0.2 * len(remote)
+        limit = self.cfg.fetch_timeout
+        deadline = time.monotonic() + (15.0 + 0.2 * len(remote) if limit is None else limit)
         got = {}
         for i in remote:
-            left = max(1.0, deadline - time.monotonic())
+            left = max(1.0 if limit is None else 0.0, deadline - time.monotonic())
             got[i] = fetch_recordings(hub, self.mission.fleet, i, self.run_dir, key=self.cfg.fleet_key,
                                       run=self.run_id, timeout=left)
         fetched = [i for i in remote if got[i]]
@@ -488,15 +527,9 @@ class Launcher:
         for fd in list(self._pidfds):
             self._unwatch(fd)
 
-    async def _wait_any(self, *events: asyncio.Event, within: float | None) -> None:
-        """Until one of ``events`` is set, :attr:`stop` is set, or ``within`` [s] passes."""
-        waits = [asyncio.ensure_future(e.wait()) for e in (*events, self.stop)]
-        try:
-            await asyncio.wait(waits, timeout=None if within is None else max(0.0, within),
-                               return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            for w in waits:
-                w.cancel()
+    async def _wait_any(self, *events: Event, until: float = math.inf) -> None:
+        """Until one of ``events`` is set, :attr:`stop` is set, or the clock reads ``until``."""
+        await self.clock.wait([*events, self.stop], until)
 
     async def _spawn_in_waves(self, mission_file: Path, endpoint: str, run_dir: Path) -> None:
         """Start the local agents a wave at a time, each once the previous one is alive: a
@@ -509,19 +542,19 @@ class Launcher:
             batch = self.local[k:k + wave]
             for i in batch:
                 self._spawn(i, mission_file, endpoint, run_dir)
-            deadline = time.monotonic() + 30.0
-            while not self.stop.is_set() and time.monotonic() < deadline:
+            deadline = self.clock.now() + 30.0
+            while not self.stop.is_set() and self.clock.now() < deadline:
                 self._alive_changed.clear()
                 self._child_exit.clear()
                 dead = {i for i in batch if self.children[i].proc.poll() is not None}
                 if set(batch) <= self.watcher.alive() | dead:
                     break
-                await self._wait_any(self._alive_changed, self._child_exit, within=deadline - time.monotonic())
+                await self._wait_any(self._alive_changed, self._child_exit, until=deadline)
 
     async def _wait_alive(self, expected: set[int], limit: float, endpoint: str) -> bool:
         """Until every robot of ``expected`` is alive (True), or some are not within ``limit`` [s] or
         exited first (False, said why), or a signal came (False). Woken by liveliness and exits."""
-        deadline = time.monotonic() + limit
+        deadline = self.clock.now() + limit
         while not self.stop.is_set():
             self._alive_changed.clear()
             self._child_exit.clear()
@@ -531,7 +564,7 @@ class Launcher:
             self._reap(started=False)
             missing_now = expected - alive
             dead = {i for i, c in self.children.items() if c.proc.poll() is not None}
-            if time.monotonic() > deadline or (missing_now and missing_now <= dead):
+            if self.clock.now() >= deadline or (missing_now and missing_now <= dead):
                 missing = sorted(missing_now)
                 local = [i for i in missing if i in self.children]
                 remote = [i for i in missing if i not in self.children]
@@ -543,7 +576,7 @@ class Launcher:
                 why = "exited before becoming alive" if missing_now <= dead else f"not alive after {limit:g} s"
                 self.say(f"fleet run: robots {why}: " + "; ".join(parts))
                 return False
-            await self._wait_any(self._alive_changed, self._child_exit, within=deadline - time.monotonic())
+            await self._wait_any(self._alive_changed, self._child_exit, until=deadline)
         return False
 
     # -- the run's loops: each is one task of the supervision's TaskGroup ------------------------
@@ -562,26 +595,30 @@ class Launcher:
         self._faults = faults
         self._pending = [f for f in faults.timed() if f.robot in self.local]
         self._failed = False
-        self._hub_silent_since: float | None = None  # monotonic time our transport lost its hub
+        self._hub_silent_since: float | None = None  # clock time our transport lost its hub
         self._hub_check: asyncio.Task[None] | None = None
-        self._last_beat = time.monotonic()
+        self._last_beat = self.clock.now()
         self._reconnected.set()
-        done = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        loop.call_later(max(0.0, self._t0 - time.time()), self._child_exit.set)  # no robot left: ends after t0
+        done = Event()
         try:
             async with asyncio.TaskGroup() as tg:
                 self._tg = tg
+                clock = self.clock
+
+                def loop_task(coro: Any, name: str) -> asyncio.Task[Any]:
+                    clock.join()  # a participant of the clock from now (a lockstep clock waits for it)
+                    return tg.create_task(clock.participant(coro), name=name)
+
                 loops = [
-                    tg.create_task(self._start_repeater(), name="start repeater"),
-                    tg.create_task(self._supervision(), name="supervision"),
-                    tg.create_task(self._children_loop(done), name="children"),
-                    tg.create_task(self._liveliness_loop(), name="liveliness"),
-                    tg.create_task(self._fault_loop(), name="fault injection"),
-                    tg.create_task(self._progress_loop(), name="progress"),
-                    tg.create_task(self._end_loop(end_wall + max(2.0, 10 * self._period), done), name="end"),
+                    loop_task(self._start_repeater(), "start repeater"),
+                    loop_task(self._supervision(), "supervision"),
+                    loop_task(self._children_loop(done), "children"),
+                    loop_task(self._liveliness_loop(), "liveliness"),
+                    loop_task(self._fault_loop(), "fault injection"),
+                    loop_task(self._progress_loop(), "progress"),
+                    loop_task(self._end_loop(end_wall + max(2.0, 10 * self._period), done), "end"),
                 ]
-                await self._wait_any(done, within=None)
+                await self._wait_any(done)
                 for task in loops:
                     task.cancel()
                 # A hub check still running (it may be replacing the hub) is let finish: the group waits.
@@ -591,9 +628,9 @@ class Launcher:
             raise
         self._failed |= self._reap(started=True)
         if self._hub_silent_since is not None:
-            self.hub_down_s += time.monotonic() - self._hub_silent_since
+            self.hub_down_s += self.clock.now() - self._hub_silent_since
             self._hub_event(self._t_now(), "hub_lost_at_end",
-                            f"the hub was unreachable for the last {time.monotonic() - self._hub_silent_since:.1f} s")
+                            f"the hub was unreachable for the last {self.clock.now() - self._hub_silent_since:.1f} s")
         if self.interrupted:
             self.say("fleet run: interrupted; stopping every robot")
             return EXIT_INTERRUPTED
@@ -601,11 +638,11 @@ class Launcher:
 
     def _t_now(self) -> float:
         """Mission time now [s] (it runs ``speed`` times wall time from the start)."""
-        return (time.time() - self._t0) * self._start.speed
+        return (self.clock.now() - self._t0) * self._start.speed
 
     def _stall_check(self) -> None:
         """Note a stall of the launcher itself (SIGSTOP, Ctrl-Z, starvation): its loops did not run."""
-        mono = time.monotonic()
+        mono = self.clock.now()
         if mono - self._last_beat > max(1.0, 5 * self._period):
             self._hub_event(self._t_now(), "launcher_stalled", f"the launcher did not run for "
                             f"{mono - self._last_beat:.1f} s (the robots and the hub went on)")
@@ -617,19 +654,21 @@ class Launcher:
         agent joins with it."""
         m, key = self.mission, self.cfg.fleet_key
         start_key = keys.ctl_key(m.fleet, "start")
+        clock = self.clock
         while True:
-            await self._reconnected.wait()
+            await clock.wait([self._reconnected])
             try:
-                self.hub.publish(start_key, self._start.encode(m.fleet, key))  # stamped now
+                self.hub.publish(start_key, self._start.encode(m.fleet, key, self._now_ns()))  # stamped now
             except Exception:  # a session in the middle of reconnecting
                 pass
-            await asyncio.sleep(START_REPEAT_S)
+            await clock.sleep_until(clock.now() + START_REPEAT_S)
 
     async def _supervision(self) -> None:
-        """The hub, ten times a second: lost, back, or to be replaced (on a thread: it may take a while)."""
+        """The hub, every BEAT_S: lost, back, or to be replaced (on a thread: it may take a while)."""
+        clock = self.clock
         while True:
             self._stall_check()
-            mono = time.monotonic()
+            mono = clock.now()
             connected = self.hub.connected()
             if not connected:
                 if self._hub_silent_since is None:
@@ -653,36 +692,36 @@ class Launcher:
             if not self._pidfds and any(c.proc.poll() is not None and not c.reported for c in self.children.values()):
                 self._child_exit.set()  # without pidfds (not Linux) exits are seen here
             self._beat.set()
-            await asyncio.sleep(0.1)
+            await clock.sleep_until(clock.now() + BEAT_S)
 
-    async def _children_loop(self, done: asyncio.Event) -> None:
+    async def _children_loop(self, done: Event) -> None:
         """Report children that exit; the run ends when no local robot is left, none is due back, and
-        the start has passed."""
+        the start has passed (looked at again at the start, t0)."""
+        clock = self.clock
         while True:
-            await self._child_exit.wait()
+            await clock.wait([self._child_exit], until=self._t0 if clock.now() < self._t0 else math.inf)
             self._child_exit.clear()
             self._failed |= self._reap(started=True)
             running = [c for c in self.children.values() if c.proc.poll() is None]
-            if self.children and not running and time.time() > self._t0 and not self._pending:
+            if self.children and not running and clock.now() >= self._t0 and not self._pending:
                 done.set()
                 return
 
     async def _liveliness_loop(self) -> None:
         """Robots whose token went (lost) or came back, judged when the hub is reachable and settled."""
-        m, faults = self.mission, self._faults
+        m, faults, clock = self.mission, self._faults, self.clock
         seen_alive = set(self.watcher.alive())
         while True:
-            await self._alive_changed.wait()
+            await clock.wait([self._alive_changed])
             self._alive_changed.clear()
             # Judged after the next look at the hub: tokens that went with the hub are the hub's news.
             self._beat.clear()
-            await self._beat.wait()
+            await clock.wait([self._beat])
             self._stall_check()
             if not self._connected:
                 continue  # judged again when the hub is back (supervision sets the event)
-            wait = self._settle_until - time.monotonic()
-            if wait > 0:
-                await asyncio.sleep(wait)
+            if self._settle_until > clock.now():
+                await clock.sleep_until(self._settle_until)
                 self._alive_changed.set()
                 continue
             t_now = self._t_now()
@@ -705,9 +744,7 @@ class Launcher:
         restarts: dict[int, int] = {}
         while self._pending or self._conts:
             due = min([f.at for f in self._pending[:1]] + [c[0] for c in self._conts])
-            wait = self._t0 + due / self._start.speed - time.time()
-            if wait > 0:
-                await asyncio.sleep(wait)
+            await self.clock.sleep_until(self._t0 + due / self._start.speed)
             t_now = self._t_now()
             while self._pending and self._pending[0].at <= t_now:
                 self._inject(self._pending.pop(0), t_now, self._conts, restarts)
@@ -723,15 +760,16 @@ class Launcher:
         m = self.mission
         duration = m.run_spec().timing.duration
         latest: dict[int, dict[str, Any]] = {}
+        clock = self.clock
         with LazyProgress(duration, f"run {m.name}", enabled=self.cfg.progress, delay=0.0) as bar:
             while True:
                 t_mission = max(0.0, min(duration, self._t_now()))
                 bar.update(t_mission, _progress_info(self.status, latest, self.watcher, m.n_robots))
-                await asyncio.sleep(0.1)
+                await clock.sleep_until(clock.now() + BEAT_S)
 
-    async def _end_loop(self, end_wall: float, done: asyncio.Event) -> None:
-        """The mission's end (wall clock) plus a grace for the last messages."""
-        await asyncio.sleep(max(0.0, end_wall - time.time()))
+    async def _end_loop(self, end_wall: float, done: Event) -> None:
+        """The mission's end (on the launcher's clock) plus a grace for the last messages."""
+        await self.clock.sleep_until(end_wall)
         done.set()
 
     def _hub_event(self, t: float, kind: str, detail: str) -> None:
@@ -831,7 +869,7 @@ class Launcher:
     def _stop_children(self, hub: Transport) -> None:
         try:
             hub.publish(keys.ctl_key(self.mission.fleet, "stop"),
-                        stop_payload(self.cfg.fleet_key, self.mission.fleet, self.run_id))
+                        stop_payload(self.cfg.fleet_key, self.mission.fleet, self.run_id, self._now_ns()))
         except Exception:  # the hub may already be unusable; signals follow anyway
             pass
         for c in self.standby.values():  # never needed (the run ended first): they go quietly
@@ -1014,12 +1052,6 @@ def _cpu_state(pid: int | None) -> tuple[str, float] | None:
         return fields[0], (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return None
-
-
-def _set_threadsafe(loop: asyncio.AbstractEventLoop, event: asyncio.Event) -> None:
-    """Set ``event`` from another thread (a transport's callback); never blocks, never raises."""
-    with contextlib.suppress(RuntimeError):  # the loop is already closed: nobody waits any more
-        loop.call_soon_threadsafe(event.set)
 
 
 def _close_pipe(proc: subprocess.Popen[bytes]) -> None:

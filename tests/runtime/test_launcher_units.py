@@ -90,7 +90,6 @@ def test_a_token_gone_mid_run_is_news_and_one_gone_after_the_last_tick_is_not(tm
     duration when T does not divide it) is not."""
     import asyncio
     import math
-    import time
 
     from runtime.transport.memory import MemoryBus
 
@@ -123,7 +122,7 @@ def test_a_token_gone_mid_run_is_news_and_one_gone_after_the_last_tick_is_not(tm
     async def main() -> None:
         loop = asyncio.get_running_loop()
         launcher.watcher.on_change(lambda: loop.call_soon_threadsafe(launcher._alive_changed.set))
-        launcher._last_beat = time.monotonic()
+        launcher._last_beat = launcher.clock.now()  # the loops' clock (the wall clock here)
         tasks = [asyncio.create_task(launcher._liveliness_loop()), asyncio.create_task(supervision())]
         await asyncio.sleep(0)  # one step of each task: the loop has seen every robot alive
         try:

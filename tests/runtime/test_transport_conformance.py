@@ -135,7 +135,8 @@ def test_a_notified_subscription_is_told_after_each_payload_is_buffered(pair: tu
         assert counts["short"] == 0
         assert counts["calls"] == counts["drained"] == len(got)
         mine = [p for p in got if p != b"warm-up"]
-        assert mine == sorted(mine) and mine[-1] == bytes([4])
+        assert mine == sorted(mine)
+        assert mine[-1] == bytes([4])
 
 
 def test_liveliness_tokens_appear_and_disappear(pair: tuple[Transport, Transport]) -> None:
