@@ -440,7 +440,7 @@ class Launcher:
         deadline = time.monotonic() + (15.0 + 0.2 * len(remote) if limit is None else limit)
         got = {}
         for i in remote:
-            left = max(1.0 if limit is None else 0.0, deadline - time.monotonic())
+            left = max(1.0, deadline - time.monotonic())
             got[i] = fetch_recordings(hub, self.mission.fleet, i, self.run_dir, key=self.cfg.fleet_key,
                                       run=self.run_id, timeout=left)
         fetched = [i for i in remote if got[i]]
