@@ -228,8 +228,8 @@ class ParentPipe:
         self._loop, self._on_close = loop, on_close
         self._fd = sys.stdin.fileno()
         self._buf = bytearray()
-        self.go = asyncio.Event()
-        self.closed = asyncio.Event()
+        self.go = Event()
+        self.closed = Event()
         os.set_blocking(self._fd, False)
         loop.add_reader(self._fd, self._readable)
 
@@ -401,7 +401,7 @@ class Agent:
         self._make_robot(stack)
         if not self.cfg.supervised:  # followed for --launcher-timeout, and while serving the recording
             self._launcher_watch = transport.watch_alive(keys.launcher_key(fleet).rsplit("/", 1)[0], str)
-            self._launcher_watch.on_change(self._on_control)  # the start wait judges its absence anew
+            self._launcher_watch.on_change(self._on_launcher_change)
         # Liveliness last: once the launcher sees us, every subscription is in place.
         self._token = transport.declare_alive(keys.alive_key(fleet, self.robot_id))
         log.info("robot %d alive (incarnation %x)", self.robot_id, self.incarnation)
@@ -410,6 +410,12 @@ class Agent:
         fleet = self.mission.fleet
         self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"), notify=self._on_control)
         self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"), notify=self._on_control)
+
+    def _on_launcher_change(self) -> None:
+        """The launcher's token came or went (on the transport's thread): it was there until now, so
+        its absence counts from now; the waits (start, serving) judge it anew."""
+        self._launcher_seen = time.monotonic()
+        self._on_control()
 
     def _on_control(self) -> None:
         """A start or stop was buffered, or the launcher's token came or went (on the transport's
@@ -468,21 +474,30 @@ class Agent:
         from runtime.fetch import SERVE_TIMEOUT_S, RecordingServer
 
         assert self.cfg.out_dir is not None
+        changed = Event()  # fetched, or the launcher's token came or went (set from the transport's thread)
+        wake = threadsafe_set(changed, asyncio.get_running_loop())
         try:
             server = RecordingServer(self._transport, self.mission.fleet, self.robot_id, self.cfg.out_dir,
-                                     key=self.cfg.fleet_key, run=self.run_id or 0)
+                                     key=self.cfg.fleet_key, run=self.run_id or 0, on_done=wake)
         except Exception as exc:  # unreadable files or a closed session: the copy by hand remains
             log.warning("robot %d: cannot serve the recording to the launcher: %s", self.robot_id, exc)
             return
         log.info("robot %d: serving %d recording files to the launcher", self.robot_id, len(server.data))
-        deadline = time.monotonic() + SERVE_TIMEOUT_S
+        clock = WallClock()  # real time: the robot loop (and its clock) is over
+        deadline = clock.now() + SERVE_TIMEOUT_S
         self._launcher_seen = time.monotonic()  # serve while the launcher can be reached, at most the timeout
+        self._control_wake = wake  # the launcher's watch calls it on a change (_on_control)
         try:
-            while not server.done.is_set() and time.monotonic() < deadline:
-                if (self._launcher_absence() or 0.0) > LAUNCHER_TIMEOUT_S:
+            while True:
+                changed.clear()  # before looking: what comes meanwhile sets it again
+                gone = self._launcher_absence() or 0.0
+                now = clock.now()
+                if server.done.is_set() or gone > LAUNCHER_TIMEOUT_S or now >= deadline:
                     break
-                await asyncio.sleep(0.05)
+                until = deadline if gone == 0.0 else min(deadline, now + LAUNCHER_TIMEOUT_S - gone + 1e-3)
+                await clock.wait([changed], until)
         finally:
+            self._control_wake = None
             server.close()
         log.info("robot %d: recording %s", self.robot_id,
                  "fetched by the launcher" if server.done.is_set() else "not fetched (copy it by hand)")
@@ -538,12 +553,35 @@ class Agent:
         asyncio.get_running_loop().create_task(self._classify_signal())
 
     async def _classify_signal(self, within: float = 1.0) -> None:
-        deadline = time.monotonic() + within
-        while time.monotonic() < deadline and self.stop_reason is None:
-            if parent_gone():
+        """Wait (at most ``within`` [s]) for the pipe's EOF or the launcher's exit (its pidfd)."""
+        import os
+
+        loop = asyncio.get_running_loop()
+        exited = Event()
+        fd: int | None = None
+        try:
+            fd = os.pidfd_open(int(os.environ[LAUNCHER_PID_ENV]))
+            loop.add_reader(fd, exited.set)  # readable once the launcher has exited (and we are reparented)
+        except (KeyError, ValueError, OSError, AttributeError):  # gone already, or no pidfd here
+            if fd is not None:
+                os.close(fd)
+            fd = None
+        try:
+            events = [exited] if self._pipe is None else [exited, self._pipe.closed]
+            clock = WallClock()
+            deadline = clock.now() + within
+            while self.stop_reason is None and not exited.is_set() and not parent_gone():
+                now = clock.now()
+                if now >= deadline:
+                    break
+                # Without a pidfd the parent is looked at every 20 ms (the pipe's EOF still wakes at once).
+                await clock.wait(events, deadline if fd is not None else min(deadline, now + 0.02))
+            if self.stop_reason is None and parent_gone():
                 self.launcher_gone("its parent died")
-                break
-            await asyncio.sleep(0.02)  # meanwhile the pipe's reader sees its EOF, if it comes
+        finally:
+            if fd is not None:
+                loop.remove_reader(fd)
+                os.close(fd)
         self._stop_on_signal()
 
     def _stop_on_signal(self) -> None:

@@ -24,6 +24,7 @@ import os
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -55,8 +56,10 @@ class RecordingServer:
     """Serve one robot's recording files until the launcher says ``done`` (or a timeout)."""
 
     def __init__(self, transport: Transport, fleet: str, robot: int, out_dir: Path, *, key: bytes | None = None,
-                 run: int = 0) -> None:
+                 run: int = 0, on_done: Callable[[], None] | None = None) -> None:
+        """``on_done()`` is called once :attr:`done` is set (on the transport's thread: it must not block)."""
         self.fleet, self.robot, self.key, self.run = fleet, robot, key, run
+        self._on_done = on_done
         self.data = {p.name: p.read_bytes() for p in _files(out_dir, robot)}
         self.digest = {name: hashlib.sha256(b).hexdigest() for name, b in self.data.items()}
         self.done = threading.Event()
@@ -85,6 +88,8 @@ class RecordingServer:
                                        "data": b[off:off + CHUNK]})
         if op == "done":
             self.done.set()
+            if self._on_done is not None:
+                self._on_done()
             return self._reply(nonce, {"ok": True})
         return None
 
