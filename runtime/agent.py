@@ -5,7 +5,8 @@ liveliness token, waits for the launcher's start message, then ticks on a
 drift-free schedule: tick k is due at wall time ``t0 + k * T / speed`` (never a
 ``sleep(T)`` in a loop), and how late each tick woke is recorded. Each tick runs
 the same :class:`runtime.host.RobotHost` step as ``fleet sim``. Zenoh callbacks
-never run our code: subscriptions are ring channels drained once per tick.
+never run the robot's code: its subscriptions are ring channels drained once per tick;
+the start and stop subscriptions only wake the wait for the start (no polling).
 
 Everything the robot does is written to its own recording as it goes
 (``robots/robot-<i>.mcap`` in the run directory, flushed every tick), so a killed
@@ -38,7 +39,7 @@ import numpy as np
 
 from runtime import envelope, keys, missionfile, rundir
 from runtime.app import App, MissionLike
-from runtime.clock import Clock, WallClock
+from runtime.clock import Event, LoopClock, WallClock, threadsafe_set
 from runtime.envelope import Reject
 from runtime.errors import FleetError, TransportError
 from runtime.host import RobotHost, TickEvent, tick_record
@@ -227,8 +228,8 @@ class ParentPipe:
         self._loop, self._on_close = loop, on_close
         self._fd = sys.stdin.fileno()
         self._buf = bytearray()
-        self.go = asyncio.Event()
-        self.closed = asyncio.Event()
+        self.go = Event()
+        self.closed = Event()
         os.set_blocking(self._fd, False)
         loop.add_reader(self._fd, self._readable)
 
@@ -275,7 +276,7 @@ class Agent:
         self.robot_id = cfg.robot_id
         self.clock: Any = None
         self.incarnation = secrets.randbits(62) + 1
-        self.stop = asyncio.Event()
+        self.stop = Event()
         self.stats = TickStats()
         self.start: StartMessage | None = None
         self.run_id: int | None = None  # the run id, once known (from the clock reply or the start)
@@ -295,11 +296,13 @@ class Agent:
         self._pipe: ParentPipe | None = None
         self._host_stats: Any = dict  # the host's counters for robot-<i>.json, once there is a host
         self._stack = contextlib.AsyncExitStack()
-        self._clock: Clock | None = None  # the robot loop's clock (None: the wall clock, made at the start)
+        self._clock: LoopClock | None = None  # the robot loop's clock (None: the wall clock, made at the start)
+        self._control = Event()  # a start or stop came, or the launcher's token changed (while waiting to start)
+        self._control_wake: Any = None  # sets _control from the transport's thread, once the start wait is armed
         self._owns_transport = True
 
     @classmethod
-    def in_process(cls, cfg: AgentConfig, transport: Any, clock: Clock) -> Agent:
+    def in_process(cls, cfg: AgentConfig, transport: Any, clock: LoopClock) -> Agent:
         """An agent on ``transport`` and ``clock``, wired as a robot process wires itself on Zenoh
         (no session, liveliness, clock measurement or launcher pipe); the transport stays open."""
         agent = cls(cfg)
@@ -398,14 +401,28 @@ class Agent:
         self._make_robot(stack)
         if not self.cfg.supervised:  # followed for --launcher-timeout, and while serving the recording
             self._launcher_watch = transport.watch_alive(keys.launcher_key(fleet).rsplit("/", 1)[0], str)
+            self._launcher_watch.on_change(self._on_launcher_change)
         # Liveliness last: once the launcher sees us, every subscription is in place.
         self._token = transport.declare_alive(keys.alive_key(fleet, self.robot_id))
         log.info("robot %d alive (incarnation %x)", self.robot_id, self.incarnation)
 
     def _subscribe_control(self) -> None:
         fleet = self.mission.fleet
-        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"))
-        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"))
+        self._start_sub = self._transport.subscribe(keys.ctl_key(fleet, "start"), notify=self._on_control)
+        self._stop_sub = self._transport.subscribe(keys.ctl_key(fleet, "stop"), notify=self._on_control)
+
+    def _on_launcher_change(self) -> None:
+        """The launcher's token came or went (on the transport's thread): it was there until now, so
+        its absence counts from now; the waits (start, serving) judge it anew."""
+        self._launcher_seen = time.monotonic()
+        self._on_control()
+
+    def _on_control(self) -> None:
+        """A start or stop was buffered, or the launcher's token came or went (on the transport's
+        thread): wake the start wait. Before the wait is armed nobody waits: it drains first."""
+        wake = self._control_wake
+        if wake is not None:
+            wake()
 
     def _make_robot(self, stack: contextlib.AsyncExitStack) -> None:
         """The robot's program on its host (closed by ``stack``), and its recording."""
@@ -457,21 +474,30 @@ class Agent:
         from runtime.fetch import SERVE_TIMEOUT_S, RecordingServer
 
         assert self.cfg.out_dir is not None
+        changed = Event()  # fetched, or the launcher's token came or went (set from the transport's thread)
+        wake = threadsafe_set(changed, asyncio.get_running_loop())
         try:
             server = RecordingServer(self._transport, self.mission.fleet, self.robot_id, self.cfg.out_dir,
-                                     key=self.cfg.fleet_key, run=self.run_id or 0)
+                                     key=self.cfg.fleet_key, run=self.run_id or 0, on_done=wake)
         except Exception as exc:  # unreadable files or a closed session: the copy by hand remains
             log.warning("robot %d: cannot serve the recording to the launcher: %s", self.robot_id, exc)
             return
         log.info("robot %d: serving %d recording files to the launcher", self.robot_id, len(server.data))
-        deadline = time.monotonic() + SERVE_TIMEOUT_S
+        clock = WallClock()  # real time: the robot loop (and its clock) is over
+        deadline = clock.now() + SERVE_TIMEOUT_S
         self._launcher_seen = time.monotonic()  # serve while the launcher can be reached, at most the timeout
+        self._control_wake = wake  # the launcher's watch calls it on a change (_on_control)
         try:
-            while not server.done.is_set() and time.monotonic() < deadline:
-                if (self._launcher_absence() or 0.0) > LAUNCHER_TIMEOUT_S:
+            while True:
+                changed.clear()  # before looking: what comes meanwhile sets it again
+                gone = self._launcher_absence() or 0.0
+                now = clock.now()
+                if server.done.is_set() or gone > LAUNCHER_TIMEOUT_S or now >= deadline:
                     break
-                await asyncio.sleep(0.05)
+                until = deadline if gone == 0.0 else min(deadline, now + LAUNCHER_TIMEOUT_S - gone + 1e-3)
+                await clock.wait([changed], until)
         finally:
+            self._control_wake = None
             server.close()
         log.info("robot %d: recording %s", self.robot_id,
                  "fetched by the launcher" if server.done.is_set() else "not fetched (copy it by hand)")
@@ -527,12 +553,35 @@ class Agent:
         asyncio.get_running_loop().create_task(self._classify_signal())
 
     async def _classify_signal(self, within: float = 1.0) -> None:
-        deadline = time.monotonic() + within
-        while time.monotonic() < deadline and self.stop_reason is None:
-            if parent_gone():
+        """Wait (at most ``within`` [s]) for the pipe's EOF or the launcher's exit (its pidfd)."""
+        import os
+
+        loop = asyncio.get_running_loop()
+        exited = Event()
+        fd: int | None = None
+        try:
+            fd = os.pidfd_open(int(os.environ[LAUNCHER_PID_ENV]))
+            loop.add_reader(fd, exited.set)  # readable once the launcher has exited (and we are reparented)
+        except (KeyError, ValueError, OSError, AttributeError):  # gone already, or no pidfd here
+            if fd is not None:
+                os.close(fd)
+            fd = None
+        try:
+            events = [exited] if self._pipe is None else [exited, self._pipe.closed]
+            clock = WallClock()
+            deadline = clock.now() + within
+            while self.stop_reason is None and not exited.is_set() and not parent_gone():
+                now = clock.now()
+                if now >= deadline:
+                    break
+                # Without a pidfd the parent is looked at every 20 ms (the pipe's EOF still wakes at once).
+                await clock.wait(events, deadline if fd is not None else min(deadline, now + 0.02))
+            if self.stop_reason is None and parent_gone():
                 self.launcher_gone("its parent died")
-                break
-            await asyncio.sleep(0.02)  # meanwhile the pipe's reader sees its EOF, if it comes
+        finally:
+            if fd is not None:
+                loop.remove_reader(fd)
+                os.close(fd)
         self._stop_on_signal()
 
     def _stop_on_signal(self) -> None:
@@ -591,23 +640,37 @@ class Agent:
             self._launcher_seen = now
         return None if self._launcher_seen is None else now - self._launcher_seen
 
-    async def _wait_start(self, clock: Clock | None = None) -> StartMessage | None:
+    async def _wait_start(self, clock: LoopClock | None = None) -> StartMessage | None:
+        """The launcher's start; None if told to stop first. Woken by what arrives (a start, a stop,
+        the launcher's token coming or going), not by a timer: TransportError after start_timeout."""
         clock = clock or self._clock or WallClock()
+        self._control_wake = threadsafe_set(self._control, asyncio.get_running_loop())
         deadline = clock.now() + self.cfg.start_timeout
-        while clock.now() < deadline and not self._stop_requested():
-            for payload in self._start_sub.drain():
-                try:
-                    msg = accept_start(payload, self.mission.fleet, self.cfg.fleet_key, self.run_id,
-                                       self._launcher_now_ns())
-                except Reject as rej:
-                    self._control_rejected("start", rej)
-                    continue
-                self.run_id = msg.run
-                self.host.bind_run(msg.run)
-                return msg
-            await clock.sleep_until(clock.now() + 0.02)
-        if self.stop.is_set():
-            return None
+        try:
+            while True:
+                self._control.clear()  # before looking: what comes meanwhile sets it again
+                if self._stop_requested():
+                    return None
+                for payload in self._start_sub.drain():
+                    try:
+                        msg = accept_start(payload, self.mission.fleet, self.cfg.fleet_key, self.run_id,
+                                           self._launcher_now_ns())
+                    except Reject as rej:
+                        self._control_rejected("start", rej)
+                        continue
+                    self.run_id = msg.run
+                    self.host.bind_run(msg.run)
+                    return msg
+                now = clock.now()
+                if now >= deadline:
+                    break
+                until, limit = deadline, self.cfg.launcher_timeout
+                gone = self._launcher_absence() if limit is not None else None
+                if limit is not None and gone is not None and gone > 0:  # look again once gone too long
+                    until = min(until, now + limit - gone + 1e-3)
+                await clock.wait([self._control, self.stop], until)
+        finally:
+            self._control_wake = None
         raise TransportError(f"robot {self.robot_id}: no start message on "
                              f"{keys.ctl_key(self.mission.fleet, 'start')} within {self.cfg.start_timeout:g} s")
 
