@@ -1,0 +1,125 @@
+"""Experiment 1 with unicycles at the laser's real rate, against another revision.
+
+``configs/experiment1_unicycle.yaml`` with ``plant.laser.period: 0.1`` (every scan the
+URG-04LX delivers: three per 300 ms control period) and ``plant.localization.beam_stride: 1``
+(all 683 beams), run by ``fleet sim`` in a fresh process per sample, for this tree and for
+``--old`` (a git revision checked out in a temporary worktree, removed afterwards),
+interleaved so that both see the same load. Per sample: the CPU time of
+``runtime.sim.simulate`` (``time.process_time``; imports, parsing and the app's summary
+excluded), its wall time, and the summary's errors, which must be the same for both trees
+when the change keeps the simulation as it was (it is deterministic).
+
+Prints a Markdown table: the smallest CPU time and the spread (max - min) over ``--repeat``
+samples, the real-time factor from the smallest CPU time, the errors, and the load average
+before and after.
+
+    python tools/bench_laser_rate.py --old HEAD~3 --repeat 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_SIM = """
+import json, sys, tempfile, time
+from pathlib import Path
+import yaml
+from robots.app import FormationApp
+from robots.mission import parse
+from runtime.sim import simulate
+raw = yaml.safe_load(Path(sys.argv[1]).read_text())
+raw["plant"]["laser"] = {**raw["plant"].get("laser", {}), "period": 0.1}
+raw["plant"]["localization"] = {**raw["plant"].get("localization", {}), "beam_stride": 1}
+m = parse(raw)
+app = FormationApp()
+with tempfile.TemporaryDirectory() as d:
+    c0, w0 = time.process_time(), time.perf_counter()
+    simulate(app, m, Path(d) / "run", progress=False, summarize=False)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    s = app.summarize(m, Path(d) / "run")
+err = {k: {q: s[k][q] for q in ("final", "settled_max")}
+       for k in ("estimation_error", "formation_error", "centroid_error")}
+print(json.dumps({"cpu": cpu, "wall": wall, "duration": m.duration, "errors": err}))
+"""
+
+# The errors printed, as (summary key, label).
+_ERRORS = (("estimation_error", "estimation error"), ("formation_error", "formation error"),
+           ("centroid_error", "centroid error"))
+
+
+def _measure(tree: Path, mission: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    out = subprocess.run([sys.executable, "-c", _SIM, str(tree / mission)], cwd=tree, env=env,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _load() -> str:
+    return " ".join(f"{v:.1f}" for v in os.getloadavg())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--old", required=True, help="git revision to compare with")
+    ap.add_argument("--mission", default="configs/experiment1_unicycle.yaml")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", action="store_true", help="print the samples as JSON too")
+    args = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-old-"))
+    old = tmp / "tree"
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), args.old],
+                   check=True, capture_output=True)
+    try:
+        trees = {"old": old, "new": ROOT}
+        samples: dict[str, list[dict]] = {k: [] for k in trees}
+        load_before = _load()
+        for _ in range(args.repeat):
+            for name, tree in trees.items():
+                samples[name].append(_measure(tree, args.mission))
+        load_after = _load()
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)],
+                       check=False, capture_output=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                          capture_output=True, text=True).stdout.strip()
+    print(f"{args.mission} at plant.laser.period 0.1, all beams; {args.repeat} samples each, "
+          f"interleaved; load average {load_before} before, {load_after} after\n")
+    print(f"| figure | {args.old} (old) | {head} (this tree) |")
+    print("|---|---|---|")
+    cells: dict[str, list[str]] = {}
+    for name in trees:
+        s = samples[name]
+        cpu = [x["cpu"] for x in s]
+        wall = [x["wall"] for x in s]
+        dur = s[0]["duration"]
+        cells.setdefault("cpu", []).append(f"{min(cpu):.2f} s (spread {max(cpu) - min(cpu):.2f})")
+        cells.setdefault("rt", []).append(f"{dur / min(cpu):.1f}x")
+        cells.setdefault("wall", []).append(f"{min(wall):.2f} s (spread {max(wall) - min(wall):.2f})")
+        for key, _ in _ERRORS:
+            vals = {json.dumps(x["errors"][key], sort_keys=True) for x in s}
+            e = s[0]["errors"][key]
+            same = "" if len(vals) == 1 else f" ({len(vals)} different values over the samples)"
+            cells.setdefault(key, []).append(
+                f"{100 * e['final']:.3f} / {100 * e['settled_max']:.3f} cm{same}")
+    rows = [("cpu", "CPU of simulate()"), ("rt", "faster than real time (mission time / CPU)"),
+            ("wall", "wall time of simulate()")]
+    rows += [(key, f"{label}, final / settled max") for key, label in _ERRORS]
+    for key, label in rows:
+        print(f"| {label} | {' | '.join(cells[key])} |")
+    if args.json:
+        print(json.dumps(samples))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
