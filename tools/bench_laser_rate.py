@@ -6,7 +6,8 @@ URG-04LX delivers: three per 300 ms control period) and ``plant.localization.bea
 ``--old`` (a git revision checked out in a temporary worktree, removed afterwards),
 interleaved so that both see the same load. Per sample: the CPU time of
 ``runtime.sim.simulate`` (``time.process_time``; imports, parsing and the app's summary
-excluded), its wall time, and the summary's errors, which must be the same for both trees
+excluded), its wall time, the summary's errors and the EKF's position error (estimate
+against truth, every robot and tick), which must be the same for both trees
 when the change keeps the simulation as it was (it is deterministic).
 
 Prints a Markdown table: the smallest CPU time and the spread (max - min) over ``--repeat``
@@ -32,34 +33,50 @@ ROOT = Path(__file__).resolve().parents[1]
 _SIM = """
 import json, sys, tempfile, time
 from pathlib import Path
+import numpy as np
 import yaml
 from robots.app import FormationApp
 from robots.mission import parse
+from runtime.runs import load_run
 from runtime.sim import simulate
 raw = yaml.safe_load(Path(sys.argv[1]).read_text())
 raw["plant"]["laser"] = {**raw["plant"].get("laser", {}), "period": 0.1}
 raw["plant"]["localization"] = {**raw["plant"].get("localization", {}), "beam_stride": 1}
+if float(sys.argv[2]) > 0:
+    raw["duration"] = float(sys.argv[2])
 m = parse(raw)
 app = FormationApp()
 with tempfile.TemporaryDirectory() as d:
     c0, w0 = time.process_time(), time.perf_counter()
     simulate(app, m, Path(d) / "run", progress=False, summarize=False)
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-    s = app.summarize(m, Path(d) / "run")
+    s = app.summarize(m, Path(d) / "run")["errors"]
+    run = load_run(Path(d) / "run")
+    pose = []  # EKF position error [m] of every robot at every tick
+    for i in range(m.n_robots):
+        st = run.channel(f"/robot/{i}/state")
+        pose.append(np.hypot(*(st["plant.est_pose"][:, :2] - st["plant.true_pose"][:, :2]).T))
+    pose = np.stack(pose)
+    last = pose[:, -max(1, pose.shape[1] // 10):]
 err = {k: {q: s[k][q] for q in ("final", "settled_max")}
        for k in ("estimation_error", "formation_error", "centroid_error")}
+err["ekf_pose_error"] = {"mean": float(pose.mean()), "max": float(pose.max()),
+                         "final": float(pose[:, -1].max()), "settled_max": float(last.max())}
 print(json.dumps({"cpu": cpu, "wall": wall, "duration": m.duration, "errors": err}))
 """
 
 # The errors printed, as (summary key, label).
-_ERRORS = (("estimation_error", "estimation error"), ("formation_error", "formation error"),
+_ERRORS = (("ekf_pose_error", "EKF position error (all robots)"),
+           ("estimation_error", "observers' estimation error"), ("formation_error", "formation error"),
            ("centroid_error", "centroid error"))
 
 
-def _measure(tree: Path, mission: str) -> dict:
+def _measure(tree: Path, mission: str, duration: float) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    out = subprocess.run([sys.executable, "-c", _SIM, str(tree / mission)], cwd=tree, env=env,
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", _SIM, str(tree / mission), str(duration)], cwd=tree,
+                         env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"the run in {tree} failed:\n{out.stderr}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -72,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--old", required=True, help="git revision to compare with")
     ap.add_argument("--mission", default="configs/experiment1_unicycle.yaml")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=0.0, help="mission time [s] (0: the mission's)")
     ap.add_argument("--json", action="store_true", help="print the samples as JSON too")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench-old-"))
@@ -84,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         load_before = _load()
         for _ in range(args.repeat):
             for name, tree in trees.items():
-                samples[name].append(_measure(tree, args.mission))
+                samples[name].append(_measure(tree, args.mission, args.duration))
         load_after = _load()
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)],
@@ -105,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
         cells.setdefault("cpu", []).append(f"{min(cpu):.2f} s (spread {max(cpu) - min(cpu):.2f})")
         cells.setdefault("rt", []).append(f"{dur / min(cpu):.1f}x")
         cells.setdefault("wall", []).append(f"{min(wall):.2f} s (spread {max(wall) - min(wall):.2f})")
+        e = s[0]["errors"]["ekf_pose_error"]
+        cells.setdefault("ekf_mean", []).append(f"{100 * e['mean']:.3f} / {100 * e['max']:.3f} cm")
         for key, _ in _ERRORS:
             vals = {json.dumps(x["errors"][key], sort_keys=True) for x in s}
             e = s[0]["errors"][key]
@@ -113,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{100 * e['final']:.3f} / {100 * e['settled_max']:.3f} cm{same}")
     rows = [("cpu", "CPU of simulate()"), ("rt", "faster than real time (mission time / CPU)"),
             ("wall", "wall time of simulate()")]
+    rows.append(("ekf_mean", "EKF position error, mean / max over the run"))
     rows += [(key, f"{label}, final / settled max") for key, label in _ERRORS]
     for key, label in rows:
         print(f"| {label} | {' | '.join(cells[key])} |")

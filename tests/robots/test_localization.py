@@ -102,6 +102,74 @@ def test_a_lone_robot_is_not_a_line():
     assert len(lines) == 0
 
 
+def reference_hough(ex, points, beams, sigma):
+    """The greedy stage of :class:`HoughExtractor` as defined, in the plainest form: at every
+    peak the votes of the points not yet claimed are counted afresh (the extractor removes the
+    claimed points' votes from one accumulator instead), then the extractor's second stage."""
+    p = ex.params
+    k = points.shape[0]
+    a = (np.arange(ex.n_alpha) + 0.5) * (math.pi / ex.n_alpha)
+    cs = (np.stack([np.cos(a), np.sin(a)]) / p.rho_step).astype(np.float32)
+    # The votes in float32 as the extractor casts them (the cell offset of each angle column
+    # added before truncation when every point is within max_range).
+    shift = np.float32(p.max_range / p.rho_step)
+    bins = points.astype(np.float32) @ cs
+    if float((points ** 2).sum(axis=1).max()) > p.max_range ** 2:
+        cells = np.clip(bins + shift, 0, ex.n_rho - 1).astype(np.intp) + np.arange(ex.n_alpha) * ex.n_rho
+    else:
+        cells = (bins + (shift + np.arange(ex.n_alpha) * ex.n_rho).astype(np.float32)).astype(np.intp)
+    data = np.zeros((11, k))
+    w = 1.0 / sigma ** 2
+    x, y = points[:, 0], points[:, 1]
+    data[:6] = [w, w * x, w * y, w * x * x, w * y * y, w * x * y]
+    data[6], data[7], data[9] = x, y, beams
+    tol = np.minimum(p.inlier_sigmas * sigma, p.max_inlier)
+    data[8] = tol
+    data[10] = -1.0
+    claim_tol = np.maximum(tol, 0.5 * p.rho_step * 1.001)
+    alive = np.ones(k, dtype=bool)
+    alphas = []
+    for _ in range(p.max_lines):
+        acc = np.bincount(cells[alive].ravel(), minlength=ex.n_alpha * ex.n_rho)
+        cell = int(acc.argmax())
+        if acc[cell] < p.min_points:
+            break
+        ia, ir = divmod(cell, ex.n_rho)
+        claimed = alive & (np.abs(x * math.cos(a[ia]) + y * math.sin(a[ia])
+                                  - ((ir + 0.5) * p.rho_step - p.max_range)) <= claim_tol)
+        if claimed.sum() >= p.min_points:
+            r, al, _, _ = loc._fit_scalar(*(data[:6] @ claimed).tolist())
+            inl = alive & (np.abs(x * math.cos(al) + y * math.sin(al) - r) <= tol)
+            data[10, inl] = len(alphas)
+            alphas.append(al)
+            claimed |= inl
+        alive &= ~claimed
+    return ex._lines(data, np.array(alphas))
+
+
+def test_hough_extractor_equals_its_reference_on_room_scans():
+    """The extractor against :func:`reference_hough` on noisy scans of room1 with other robots
+    in view (the scans of the experiment missions); a faster path (a compiled kernel, another
+    accumulator) must keep this equality."""
+    rng = np.random.default_rng(13)
+    seg = ARENAS["room1"].segments()
+    ex = loc.HoughExtractor()
+    n_lines = 0
+    for _ in range(40):
+        pose = np.array([rng.uniform(0.6, 3.4), rng.uniform(0.6, 3.8), rng.uniform(-math.pi, math.pi)])
+        others = np.column_stack([rng.uniform(0.5, 3.5, 4), rng.uniform(0.5, 3.9, 4), np.full(4, 0.065)])
+        others = others[np.hypot(others[:, 0] - pose[0], others[:, 1] - pose[1]) > 0.2]
+        r = lz.scan(pose, seg, others, rng)
+        pts, beams = lz.scan_points(r)
+        sigma = np.maximum(lz.URG04LX.sigma(r[beams]), 1e-3)
+        got, want = ex(pts, beams, sigma), reference_hough(ex, pts, beams, sigma)
+        assert len(got) == len(want)
+        for f in ("rho", "alpha", "cov", "endpoints", "count"):
+            np.testing.assert_array_equal(getattr(got, f), getattr(want, f), err_msg=f)
+        n_lines += len(got)
+    assert n_lines >= 40 * 4  # the room's walls are found: the comparison is not of empty sets
+
+
 def test_map_lines_merge_collinear_segments():
     segs = np.array([[0.0, 0.0, 1.0, 0.0], [2.0, 0.0, 3.0, 0.0], [0.0, 1.0, 0.0, 2.0],
                      [1.0, 1.0, 2.0, 1.0]])
