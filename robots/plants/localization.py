@@ -186,7 +186,6 @@ class HoughExtractor:
 
     def _alloc(self, max_points: int) -> None:
         self._fbuf = np.empty((max_points, self.n_alpha), dtype=np.float32)
-        self._i32 = np.empty((max_points, self.n_alpha), dtype=np.int32)
         self._ibuf = np.empty((max_points, self.n_alpha), dtype=np.intp)
 
     def __call__(self, points: np.ndarray, beams: np.ndarray, sigma: np.ndarray) -> Lines:
@@ -217,12 +216,8 @@ class HoughExtractor:
             flat += self._offset
         else:
             # |rho| <= max_range: every bin is in range (truncation is the floor of >= 0).
-            # float32 -> int32 -> intp: numpy's direct float32 -> int64 cast has no vector
-            # loop and costs ten times the two (the same integers: the cells fit in int32).
             scaled += self._cell_shift
-            i32 = self._i32[:k]
-            np.copyto(i32, scaled, casting="unsafe")
-            np.copyto(flat, i32)
+            np.copyto(flat, scaled, casting="unsafe")
         acc = np.bincount(flat.ravel(), minlength=self._size)
         # Per point, packed so that one gather selects everything: the moments of the
         # weighted fit (w = 1 / sigma^2), the coordinates, the inlier tolerance, the beam
@@ -245,8 +240,7 @@ class HoughExtractor:
         alive = np.ones(k, dtype=bool)
         claim_tol = np.maximum(tol, 0.5 * p.rho_step * 1.001)
         alphas: list[float] = []
-        last = p.max_lines - 1
-        for it in range(p.max_lines):
+        for _ in range(p.max_lines):
             cell = int(acc.argmax())
             if acc[cell] < p.min_points:
                 break
@@ -261,8 +255,6 @@ class HoughExtractor:
                 label[inl] = len(alphas)
                 alphas.append(a)
                 claimed |= inl
-            if it == last:
-                break  # the votes are not looked at again
             gone = claimed.nonzero()[0]
             np.subtract.at(acc, flat[gone].ravel(), 1)
             alive[gone] = False
