@@ -139,6 +139,10 @@ def _view_args(p: argparse.ArgumentParser, *, sim: bool = False) -> None:
     g.add_argument("--view-estimates", default=None, metavar="WHO",
                    help="whose estimates are drawn as ghosts: all, none or a robot id "
                         "(default: all up to 6 robots, robot 0 beyond)")
+    if not sim:
+        g.add_argument("--view-nice", type=int, default=19, metavar="N",
+                       help="the view's process runs at niceness N, 0..19 (default 19, the lowest priority, "
+                            "and SCHED_IDLE: it never takes the CPU from a robot)")
     if sim:
         g.add_argument("--view-wait", type=float, default=0.0, metavar="S",
                        help="after the first tick, wait up to S seconds for a viewer to subscribe")
@@ -147,19 +151,25 @@ def _view_args(p: argparse.ArgumentParser, *, sim: bool = False) -> None:
                             "0: as fast as it goes)")
 
 
-def _start_view(args: argparse.Namespace, what: str) -> Any:
-    """The live server of --view, or None; its address printed. Bad ports are exit 2."""
+def _start_view(args: argparse.Namespace, what: str, process: bool = False) -> Any:
+    """The live server of --view, or None; its address printed. Bad ports are exit 2.
+    ``process``: in a process of its own at the lowest priority (fleet run, :mod:`runtime.viewproc`)."""
     port = args.view_port if args.view_port is not None else args.view
     if port is None:
         return None
     if not 0 <= port <= 65535:
         raise FleetError(f"--view-port: {port} is not a TCP port (0..65535)")
     from runtime.view import LiveServer
+    from runtime.viewproc import ViewProcess
 
     wait = getattr(args, "view_wait", 0.0) or 0.0
     if wait < 0:
         raise FleetError(f"--view-wait: must be >= 0 s, got {wait:g}")
-    live = LiveServer(port, args.view_host, name=what, wait_viewer=wait)
+    nice = getattr(args, "view_nice", 19)
+    if not 0 <= nice <= 19:
+        raise FleetError(f"--view-nice: expected 0..19, got {nice}")
+    live = (ViewProcess(port, args.view_host, name=what, preload=args.mission, nice=nice) if process
+            else LiveServer(port, args.view_host, name=what, wait_viewer=wait))
     _say(f"view: {live.url} (Foxglove: open connection, Foxglove WebSocket; layout configs/foxglove-layout.json)")
     return live
 
@@ -322,7 +332,7 @@ def _check_local_robots(args: argparse.Namespace) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     _check_local_robots(args)
     view_opts = _view_options(args, missionfile.load(args.mission)[1].n_robots)
-    live = _start_view(args, f"fleet run {args.mission.stem}")
+    live = _start_view(args, f"fleet run {args.mission.stem}", process=True)
     try:
         result = _launch(args, live, view_opts)
     finally:

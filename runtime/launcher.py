@@ -78,8 +78,8 @@ class RunConfig:
     """Where the key came from; children get the same file, or inherit $FLEET_KEY."""
     echo: TextIO | None = None
     view: Any = None
-    """A :class:`runtime.view.LiveServer`: the launcher follows the robots' recordings and shows
-    the fleet on it (``fleet run --view``)."""
+    """A :class:`runtime.viewproc.ViewProcess`: a process of its own follows the robots' recordings
+    and shows the fleet (``fleet run --view``)."""
     view_options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -317,12 +317,10 @@ class Launcher:
                  f"hub {endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
         self.started = True
         self.timing["start_unix_ns"] = start.t0_unix_ns
-        if self.cfg.view is not None:  # off the robots' processes: it reads their recordings
-            from runtime.view import RunFollower
-
-            self.follower = RunFollower(self.app, m, run_dir, self.cfg.view,
-                                        events=lambda: sorted(self.fault_events + self.hub_events,
-                                                              key=lambda e: e["t"]), **self.cfg.view_options)
+        if self.cfg.view is not None:  # a process of its own, at the lowest priority: it reads their recordings
+            self.follower = self.cfg.view.follow(mission_file, run_dir,
+                                                 events=lambda: sorted(self.fault_events + self.hub_events,
+                                                                       key=lambda e: e["t"]), **self.cfg.view_options)
         try:
             return await self._supervise(start)
         finally:

@@ -44,7 +44,7 @@ from runtime.errors import FleetError
 from runtime.recorder import Recorder, encode
 
 __all__ = ["DEFAULT_PORT", "Encoded", "LiveServer", "Replay", "RunFollower", "SceneBuilder", "SceneSink", "attach_scene", "scene_every",
-           "encode_items", "scene_builder"]
+           "encode_items", "scene_builder", "summary_line"]
 
 DEFAULT_PORT = 8765
 """Foxglove's usual WebSocket port."""
@@ -158,6 +158,11 @@ class SceneSink:
             # said once, where the user sees it; the run and its JSON channels go on
             print(f"fleet: warning: {self.error}; the run's recording goes on without it",
                   file=sys.stderr, flush=True)
+
+    def remember(self, i: int, record: Mapping[str, Any]) -> None:
+        """Robot i's latest record from a tick not shown: drawn there (down) if it has no state at
+        the next tick shown (:class:`RunFollower` passes over ticks without handing them in)."""
+        self.last[i] = record
 
     def _take(self, topic: str, t: float, message: Mapping[str, Any]) -> None:
         if topic.startswith("/robot/"):
@@ -362,6 +367,9 @@ class LiveServer:
             if got is None:
                 return
             stamp, items = got
+            with contextlib.suppress(Exception):  # a frame's new channels, all advertised before its messages
+                for e in items:
+                    self._channels.get(e)
             for e in items:
                 with contextlib.suppress(Exception):  # a viewer gone mid-frame is the SDK's business
                     self._channels.get(e).log(e.data, log_time=stamp)
@@ -389,11 +397,32 @@ class LiveServer:
 
     def summary(self) -> str:
         """One line: frames served and dropped, and the first error of the scene if any."""
-        line = (f"view: {self.sent} frames served, {self.dropped} dropped of {self.offered} "
-                f"(the view was behind)" if self.dropped else f"view: {self.sent} frames served, none dropped")
-        if self.errors:
-            line += "; " + "; ".join(self.errors[:2])
-        return line
+        return summary_line({**self.stats(), "errors": self.errors})
+
+
+def summary_line(stats: Mapping[str, Any], poll: float | None = None) -> str:
+    """The line ``view: ...`` a run ends with, from :meth:`LiveServer.stats` and, for ``fleet run``,
+    the follower's and the view process's (:mod:`runtime.viewproc`)."""
+    sent, dropped, offered = stats.get("sent", 0), stats.get("dropped", 0), stats.get("offered", 0)
+    line = (f"view: {sent} frames served, {dropped} dropped of {offered} (the view was behind)" if dropped
+            else f"view: {sent} frames served, none dropped")
+    if stats.get("skipped"):
+        rate = f"at most {1 / poll:.3g} frames/s, " if poll else ""
+        line += f"; {stats['skipped']} ticks not drawn ({rate}a newer tick was ready)"
+    pri = stats.get("priority")
+    if isinstance(pri, Mapping):
+        how = [w for w, ok in (("autogroup", pri.get("autogroup") is not None), ("threads", pri.get("nice") is not None),
+                               ("SCHED_IDLE", pri.get("idle"))) if ok]
+        nice = pri.get("autogroup") if pri.get("autogroup") is not None else pri.get("nice")
+        line += (f"; its process ran at nice {nice} ({', '.join(how)})" if how
+                 else f"; its process could not lower its priority (nice {pri.get('asked')} asked)"
+                 if pri.get("asked") else "; its process ran at the robots' priority")
+        if stats.get("cpu_s") is not None:
+            line += f" and used {float(stats['cpu_s']):.2f} s of CPU"
+    errors = list(stats.get("errors") or [])
+    if errors:
+        line += "; " + "; ".join(errors[:2])
+    return line
 
 
 def _listener_base() -> type:
@@ -488,15 +517,20 @@ class _Tail:
 class RunFollower:
     """``fleet run --view``: the live scene from the agents' recordings as they are written.
 
-    A thread polls ``robots/robot-<i>*.mcap`` of the run directory every ``poll`` s, groups the
-    robots' tick records by tick, and hands each tick to the application (``observe``) and the
-    scene builder, then to the live server. A tick is shown once every robot seen so far has
-    recorded it, or once some robot is ``lag`` ticks further (the late ones drawn where they
-    last were). Robots on other hosts record there: they are not in the live view.
+    A thread polls ``robots/robot-<i>*.mcap`` of the run directory every ``poll`` s and groups
+    the robots' tick records by tick (from each message's log time, without decoding it). A
+    tick is ready once every robot seen so far has recorded it, or once some robot is ``lag``
+    ticks further (the late ones drawn where they last were). Of the ticks that became ready
+    since the last poll, the newest of those the scene keeps (every ``scene_every(N)``-th) is
+    drawn: its records decoded, handed to the application (``observe``) and the scene builder,
+    then to the live server. So at most one frame per poll (``1 / poll`` frames per wall second)
+    is built, and a follower that was kept off the CPU for a while jumps to the newest tick
+    instead of catching up; the ticks passed over are counted in :attr:`skipped`. Robots on
+    other hosts record there: they are not in the live view.
     """
 
     def __init__(self, app: Any, mission: Any, run_dir: Path, live: LiveServer, *,
-                 events: Callable[[], list[dict[str, Any]]] | None = None, poll: float = 0.05, lag: int = 3,
+                 events: Callable[[], list[dict[str, Any]]] | None = None, poll: float = 0.1, lag: int = 3,
                  **scene_options: Any) -> None:
         from runtime.merge import EVENTS, LINK, link_topic
 
@@ -510,12 +544,17 @@ class RunFollower:
         self.sink = SceneSink(builder, None, live, schemas, mission.n_robots, mission.sample_time)
         self.events = events or (lambda: [])
         self.poll, self.lag = poll, lag
+        self.tick_ns = float(mission.sample_time) * 1e9
         self.tails: dict[Path, _Tail] = {}
-        self.ticks: dict[int, dict[int, dict[str, Any]]] = {}  # k -> robot -> tick record
-        self.last_record: dict[int, dict[str, Any]] = {}
+        self.ticks: dict[int, dict[int, bytes]] = {}  # k -> robot -> its tick record, undecoded
+        self.prev: dict[int, tuple[int, bytes]] = {}  # robot -> (k, record) of its last tick passed
+        self._decoded: dict[int, tuple[int, dict[str, Any]]] = {}  # robot -> (k, its tick record decoded)
         self.newest: dict[int, int] = {}
         self.next_k = 0
         self.shown = 0
+        """Ticks drawn."""
+        self.skipped = 0
+        """Ticks the scene keeps that were not drawn: a newer one was ready at the same poll."""
         self.errors: list[str] = []
         self._events_seen = 0
         self._stop = threading.Event()
@@ -541,12 +580,18 @@ class RunFollower:
                 tail = self.tails.get(path)
                 if tail is None:
                     tail = self.tails[path] = _Tail(path)
-                for _topic, _stamp, data in tail.poll():
-                    tk = json.loads(data)
-                    k = int(tk["k"])
+                for _topic, stamp, data in tail.poll():
+                    k = round(stamp / self.tick_ns)  # an agent records tick k at t = k T
                     if k >= self.next_k:
-                        self.ticks.setdefault(k, {})[i] = tk
+                        self.ticks.setdefault(k, {})[i] = data
                     self.newest[i] = max(self.newest.get(i, -1), k)
+
+    def _tick(self, i: int, k: int, data: bytes) -> dict[str, Any]:
+        """Robot i's tick record of tick k, decoded (once: a robot down stays at its last one)."""
+        got = self._decoded.get(i)
+        if got is None or got[0] != k:
+            got = self._decoded[i] = (k, json.loads(data))
+        return got[1]
 
     def step(self, final: bool = False) -> None:
         from runtime.merge import down_record, link_message, topology_message
@@ -554,11 +599,11 @@ class RunFollower:
         self._read()
         m = self.mission
         n = m.n_robots
-        T = m.sample_time
         events = self.events()
         for ev in events[self._events_seen:]:
             self.sink("/faults/events", max(0.0, ev["t"]), ev)
         self._events_seen = len(events)
+        draw: tuple[int, dict[int, bytes], dict[int, tuple[int, bytes]]] | None = None
         while self.ticks:
             k = self.next_k
             got = self.ticks.get(k, {})
@@ -572,22 +617,37 @@ class RunFollower:
             self.next_k = k + 1
             if not got:
                 continue
-            t = k * T
-            records = []
-            for i in range(n):
-                tk = got.get(i)
-                if tk is not None:
-                    self.last_record[i] = tk["record"]
-                    records.append(tk["record"])
-                else:
-                    records.append(down_record(self.last_record.get(i)))
-            messages = self.app.observe(m, t, records)
-            for topic, msg in messages.items():
-                self.sink(topic, t, msg)
-            for i in sorted(got):
-                self.sink(f"/robot/{i}/link", t, link_message(got[i]))
-            self.sink("/fleet/topology", t, topology_message(t, [got.get(i) for i in range(n)]))
-            self.shown += 1
+            if k % self.sink.every == 0:
+                if draw is not None:
+                    self.skipped += 1
+                draw = (k, got, dict(self.prev))  # the robots' last ticks before this one
+            for i, data in got.items():
+                self.prev[i] = (k, data)
+        if draw is None:
+            return
+        k, got, before = draw
+        t = k * m.sample_time
+        ticks = {i: self._tick(i, k, data) for i, data in got.items()}
+        records = []
+        for i in range(n):
+            if i in ticks:
+                records.append(ticks[i]["record"])
+            elif i in before:
+                last = self._tick(i, *before[i])["record"]
+                records.append(down_record(last))
+                self.sink.remember(i, last)
+            else:
+                records.append(None)
+        messages = self.app.observe(m, t, records)
+        for topic, msg in messages.items():
+            self.sink(topic, t, msg)
+        for i in sorted(ticks):
+            self.sink(f"/robot/{i}/link", t, link_message(ticks[i]))
+        self.sink("/fleet/topology", t, topology_message(t, [ticks.get(i) for i in range(n)]))
+        self.shown += 1
+
+    def stats(self) -> dict[str, int]:
+        return {"drawn": self.shown, "skipped": self.skipped}
 
     def close(self) -> None:
         self._stop.set()

@@ -203,25 +203,31 @@ def _collect_poses(client: FoxgloveClient, n: int, until_closed: bool = True, li
 @pytest.mark.processes
 def test_fleet_run_view_serves_the_poses_it_records(tmp_path: Path) -> None:
     """A client subscribed to a running fleet run --view receives every robot's pose, and each
-    pose is the one the run recorded for that robot and tick."""
+    pose is the one the run recorded for that robot and tick, the last tick included (drawn when
+    the run ends). The view runs here at the robots' priority (--view-nice 0): at its default,
+    the lowest, how many ticks it draws while the robots run depends on the CPU others leave it
+    (test_the_view_process_yields_the_cpu_and_goes_with_its_parent)."""
     path = _mission(tmp_path, "quick.yaml", "viewrun", duration=9.0)
     out = tmp_path / "run"
-    with fleet_process(["run", str(path), "--out", str(out), "--no-progress", "--view", "0"]) as p:
+    with fleet_process(["run", str(path), "--out", str(out), "--no-progress", "--view", "0", "--view-nice", "0"]) as p:
         port = _address(p, 60)
         client = FoxgloveClient("127.0.0.1", port, timeout=60)
         assert client.subprotocol in ("foxglove.sdk.v1", "foxglove.websocket.v1")
-        client.wait_for(lambda c: all(c.topic_channel(f"/robot/{i}/pose") for i in range(4)), 60,
-                        "the robots' pose channels")
+        topics = [f"/robot/{i}/pose" for i in range(4)] + ["/scene/robots", "/fleet/metrics"]
+        client.wait_for(lambda c: all(c.topic_channel(topic) for topic in topics), 60, "the channels")
         assert client.server_info is not None
         assert "time" in client.server_info["capabilities"]
-        client.subscribe([f"/robot/{i}/pose" for i in range(4)] + ["/scene/robots", "/fleet/metrics"])
+        client.subscribe(topics)
         got = _collect_poses(client, 4)  # until the run ends and the server goes
         client.close()
         assert p.wait(timeout=120) == 0, "".join(p.out + p.err)
     assert any("frames served" in line for line in p.out), "".join(p.out)
     truth = states(out, 4)
+    last = max(truth[0])
+    assert last == 9_000_000_000
     for i in range(4):
         assert len(got[i]) >= 10, f"robot {i}: only {len(got[i])} poses served"
+        assert max(got[i]) == last, f"robot {i}: the last tick was not served"
         for stamp, xy in got[i].items():
             assert stamp in truth[i]
             assert list(xy) == pytest.approx(truth[i][stamp], abs=1e-12)
