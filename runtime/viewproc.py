@@ -193,7 +193,8 @@ class ViewProcess:
         self.poll = poll
         self.proc = subprocess.Popen([sys.executable, "-P", "-m", "runtime.viewproc", json.dumps(spec)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
-        assert self.proc.stdin is not None and self.proc.stdout is not None
+        assert self.proc.stdin is not None
+        assert self.proc.stdout is not None
         self._out = self.proc.stdout.fileno()
         self._in = self.proc.stdin.fileno()
         self._buf = b""

@@ -370,3 +370,145 @@ def test_a_large_fleet_keeps_the_scene_of_every_kth_tick(tmp_path: Path) -> None
     _chans, msgs = mcap_channels(tmp_path / "run" / "run.mcap")
     assert [s for s, _ in msgs["/scene/robots"]] == [round(k * 0.3e9) for k in range(0, 21, 3)]
     assert len(msgs["/fleet/metrics"]) == 21
+
+
+def _cut_after(path: Path, stamp_ns: int) -> None:
+    """Cut an unchunked MCAP file just after its message logged at ``stamp_ns`` (a killed writer)."""
+    import struct
+
+    buf = path.read_bytes()
+    pos = 8  # the magic
+    while pos + 9 <= len(buf):
+        op = buf[pos]
+        (length,) = struct.unpack_from("<Q", buf, pos + 1)
+        end = pos + 9 + length
+        if op == 0x05 and struct.unpack_from("<Q", buf, pos + 9 + 6)[0] == stamp_ns:
+            path.write_bytes(buf[:end])
+            return
+        pos = end
+    raise AssertionError(f"{path}: no message at {stamp_ns} ns")
+
+
+class _Collect:
+    """A stand-in for the live server: what the follower offers it."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[float, list[Any]]] = []
+        self.errors: list[str] = []
+
+    def offer(self, t: float, items: list[Any]) -> bool:
+        self.frames.append((t, items))
+        return True
+
+
+def _poses(items: list[Any]) -> dict[int, list[float]]:
+    out = {}
+    for e in items:
+        if e.topic.endswith("/pose"):
+            m = decode_strict(message_class(e.schema_name, e.schema_data), e.data)
+            out[int(e.topic.split("/")[2])] = [m.pose.position.x, m.pose.position.y]
+    return out
+
+
+def test_the_follower_draws_the_newest_ready_tick_and_counts_those_it_passes_over(tmp_path: Path) -> None:
+    """fleet run --view's follower builds at most one frame per poll: of the ticks that became ready,
+    the newest (a follower kept off the CPU jumps ahead instead of catching up), the others counted.
+    A robot whose recording stopped is drawn where its last tick put it, and held back the ticks
+    after it until the others were 3 ticks further (or the run ended)."""
+    from runtime import missionfile
+    from runtime.view import RunFollower
+    from tests.runtime.fleetproc import record_as_agents
+
+    path = _mission(tmp_path, "quick.yaml", "follow", duration=3.0)  # T = 0.3 s: ticks 0 .. 10
+    run = tmp_path / "run"
+    record_as_agents(path, run)
+    truth: dict[int, dict[int, list[float]]] = {}
+    for i in range(4):
+        truth[i] = {round(t / 0.3): msg["record"]["true_position"]
+                    for _topic, t, msg in read_messages(run / "robots" / f"robot-{i}.mcap")}
+    _cut_after(run / "robots" / "robot-3.mcap", 1_500_000_000)  # robot 3 recorded ticks 0 .. 5 only
+    app, mission = missionfile.load(run / "mission.yaml")
+    live = _Collect()
+    follower = RunFollower(app, mission, run, live, poll=3600.0)  # stepped here, not by its thread
+    try:
+        follower.step()
+        # ticks 0 .. 7 ready (8 needs robot 3, or another robot at 11): 7 drawn, 0 .. 6 passed over
+        assert [round(t / 0.3) for t, _ in live.frames] == [7]
+        assert follower.stats() == {"drawn": 1, "skipped": 7}
+        got = _poses(live.frames[0][1])
+        for i in range(3):
+            assert got[i] == pytest.approx(truth[i][7], abs=1e-12)
+        assert got[3] == pytest.approx(truth[3][5], abs=1e-12)  # down where its last tick put it
+        follower.step()
+        assert len(live.frames) == 1  # nothing new ready
+        follower.step(final=True)  # the run is over: the newest, 10 (8 and 9 passed over)
+        assert [round(t / 0.3) for t, _ in live.frames] == [7, 10]
+        assert follower.stats() == {"drawn": 2, "skipped": 9}
+        got = _poses(live.frames[1][1])
+        assert got[0] == pytest.approx(truth[0][10], abs=1e-12)
+        assert got[3] == pytest.approx(truth[3][5], abs=1e-12)
+    finally:
+        follower.close()
+    assert live.errors == []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.processes
+def test_the_view_process_yields_the_cpu_and_goes_with_its_parent() -> None:
+    """fleet run's view runs in a session of its own (its own autogroup) whose autogroup and threads
+    are at niceness 19, every thread SCHED_IDLE; it serves; killed with -9, its parent takes it along."""
+    import os
+    import select
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+    from tests.runtime.fleetproc import kill_pids, wait_until
+
+    code = ("import time\nfrom runtime.viewproc import ViewProcess\nv = ViewProcess(0)\n"
+            "print(v.pid, v.port, flush=True)\ntime.sleep(600)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    pid = None
+    try:
+        assert parent.stdout is not None
+        assert select.select([parent.stdout], [], [], 60)[0], "the view process did not start"
+        pid, port = (int(v) for v in parent.stdout.readline().split())
+        assert os.getsid(pid) == pid
+        for tid in (int(t) for t in os.listdir(f"/proc/{pid}/task")):
+            assert os.sched_getscheduler(tid) == os.SCHED_IDLE
+            assert os.getpriority(os.PRIO_PROCESS, tid) == 19
+        if Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1":
+            assert Path(f"/proc/{pid}/autogroup").read_text().split()[-2:] == ["nice", "19"]
+        client = FoxgloveClient("127.0.0.1", port, timeout=60)
+        client.wait_for(lambda c: c.server_info is not None, 60, "the server's info")
+        client.close()
+        parent.kill()
+        parent.wait(timeout=30)
+        wait_until(lambda: not _alive(pid), 30, "the view process to go with its parent")
+    finally:
+        kill_pids([parent.pid] + ([pid] if pid else []))
+        parent.wait(timeout=30)
+        if parent.stdout is not None:
+            parent.stdout.close()
+
+
+@pytest.mark.processes
+def test_the_view_process_says_what_it_served_when_closed() -> None:
+    from runtime.viewproc import ViewProcess
+
+    view = ViewProcess(0)
+    try:
+        view.close()
+        assert view.proc.returncode == 0
+        assert view.stats is not None
+        assert (view.stats["offered"], view.stats["sent"], view.stats["dropped"]) == (0, 0, 0)
+        assert view.summary().startswith("view: 0 frames served, none dropped; its process ran at nice 19 ")
+        view.close()  # twice: nothing more
+    finally:
+        view.kill()
