@@ -328,27 +328,30 @@ class FormationScene:
             for j, age in zip(link.get("used", []), link.get("ages", []), strict=False):
                 used_age[(int(j), i)] = float(age)
         force_pts, used_pts, used_cols, miss_pts, crosses = [], [], [], [], []
-        for j, i in topology.get("edges", []):
-            j, i = int(j), int(i)
-            if not (np.isfinite(x[j]).all() and np.isfinite(x[i]).all()):
-                continue
-            a, b = x[j], x[i]
+        edges = np.asarray(topology.get("edges", []), dtype=int).reshape(-1, 2)
+        fin = np.isfinite(x).all(axis=1)
+        edges = edges[fin[edges[:, 0]] & fin[edges[:, 1]]] if len(edges) else edges
+        if len(edges):
             # j -> i drawn from j to just short of i, a little to the side: both directions show
-            d = b - a
-            norm = float(np.linalg.norm(d[:2])) or 1.0
+            a = x[edges[:, 0]]
+            d = x[edges[:, 1]] - a
+            norm = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+            norm[norm == 0] = 1.0
             side = np.zeros_like(a)
-            side[0], side[1] = -d[1] / norm * 0.15 * s, d[0] / norm * 0.15 * s
-            p, q = a + side, a + side + 0.85 * d
-            force_pts += [_p3(p), _p3(q)]
-            if (j, i) in used_age:
-                c = age_color(used_age[(j, i)], self.max_age)
-                used_pts += [_p3(p), _p3(q)]
-                used_cols += [c, c]
-            else:
-                miss_pts += [_p3(p), _p3(q)]
-                m = a + side + 0.5 * d
-                crosses.append(CubePrimitive(pose=_pose(m, math.pi / 4), size=Vector3(x=0.4 * s, y=0.4 * s, z=0.05 * s),
-                                             color=Color(r=0.85, g=0.05, b=0.05, a=0.9)))
+            side[:, 0], side[:, 1] = -d[:, 1] / norm * 0.15 * s, d[:, 0] / norm * 0.15 * s
+            p0 = a + side
+            ps, qs, ms = p0.tolist(), (p0 + 0.85 * d).tolist(), (p0 + 0.5 * d).tolist()
+            for (j, i), p, q, m in zip(edges.tolist(), ps, qs, ms, strict=True):
+                pq = [_p3(p), _p3(q)]
+                force_pts += pq
+                if (j, i) in used_age:
+                    c = age_color(used_age[(j, i)], self.max_age)
+                    used_pts += pq
+                    used_cols += [c, c]
+                else:
+                    miss_pts += pq
+                    crosses.append(CubePrimitive(pose=_pose(m, math.pi / 4), size=Vector3(x=0.4 * s, y=0.4 * s, z=0.05 * s),
+                                                 color=Color(r=0.85, g=0.05, b=0.05, a=0.9)))
         lines = [LinePrimitive(type=LinePrimitiveLineType.LineList, points=force_pts, thickness=0.04 * s,
                                color=Color(r=0.5, g=0.5, b=0.5, a=0.5))] if force_pts else []
         if used_pts:

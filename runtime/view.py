@@ -40,6 +40,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import orjson
+
 from runtime.errors import FleetError
 from runtime.recorder import Recorder, encode
 
@@ -590,15 +592,11 @@ class RunFollower:
         """Robot i's tick record of tick k, decoded (once: a robot down stays at its last one)."""
         got = self._decoded.get(i)
         if got is None or got[0] != k:
-            got = self._decoded[i] = (k, json.loads(data))
+            got = self._decoded[i] = (k, orjson.loads(data))
         return got[1]
 
     def step(self, final: bool = False) -> None:
-        from runtime.merge import down_record, link_message, topology_message
-
         self._read()
-        m = self.mission
-        n = m.n_robots
         events = self.events()
         for ev in events[self._events_seen:]:
             self.sink("/faults/events", max(0.0, ev["t"]), ev)
@@ -623,9 +621,15 @@ class RunFollower:
                 draw = (k, got, dict(self.prev))  # the robots' last ticks before this one
             for i, data in got.items():
                 self.prev[i] = (k, data)
-        if draw is None:
-            return
-        k, got, before = draw
+        if draw is not None:
+            self._draw(*draw)
+
+    def _draw(self, k: int, got: dict[int, bytes], before: dict[int, tuple[int, bytes]]) -> None:
+        """Tick k's frame: the records of the robots that recorded it, the others' last before it."""
+        from runtime.merge import down_record, link_message, topology_message
+
+        m = self.mission
+        n = m.n_robots
         t = k * m.sample_time
         ticks = {i: self._tick(i, k, data) for i, data in got.items()}
         records = []

@@ -1,7 +1,7 @@
 """Tick lateness of fleet run without the view, with it, and with a viewer that stops reading.
 
     python tools/bench_view.py [--mission configs/experiment1.yaml] [--duration 60] [--speed 10]
-                               [--reps 2] [--robots N] [--out /tmp/bench_view]
+                               [--reps 2] [--robots N] [--out /tmp/bench_view] [--compare TREE]
 
 For each condition and repetition it runs ``fleet run`` on loopback and reads the robots' tick
 lateness from summary.json (``fleet.lateness_ms``: p50, p99, max over every robot's ticks)
@@ -13,6 +13,11 @@ and, with ``--view``, the launcher's line ``view: N frames served, M dropped``:
   does not read while the fleet runs (its socket buffers fill; the server's per-client backlog
   drops that client's oldest messages); after the run it reads what it was still sent.
 
+With ``--compare TREE`` (another checkout of the project, e.g. ``git archive main | tar -x -C TREE``)
+each repetition also runs ``reading`` and ``stuck`` with that tree's code, right after this
+tree's (paired: the same load on the machine, as near as it gets). Each run has the tree it
+runs first on ``PYTHONPATH``.
+
 Prints a markdown table (docs/benchmarks.md, section "Live view").
 """
 
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import subprocess
 import sys
@@ -60,12 +66,13 @@ def _client(port: int, read: bool, stop: threading.Event, stats: dict[str, int])
         c.close()
 
 
-def run_once(mission: Path, out: Path, speed: float, mode: str) -> dict[str, Any]:
+def run_once(mission: Path, out: Path, speed: float, mode: str, tree: Path = ROOT) -> dict[str, Any]:
     args = [sys.executable, "-m", "runtime", "run", str(mission), "--out", str(out), "--speed", str(speed),
             "--no-progress"]
     if mode != "none":
         args += ["--view", "0"]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    proc = subprocess.Popen(args, cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
     stop = threading.Event()
     stats: dict[str, int] = {}
@@ -84,7 +91,7 @@ def run_once(mission: Path, out: Path, speed: float, mode: str) -> dict[str, Any
     summary = json.loads((out / "summary.json").read_text())
     late = summary["fleet"]["lateness_ms"]
     served = next((ln.strip() for ln in lines if "frames served" in ln), "")
-    return {"mode": mode, "exit": code, "p50": late["p50"], "p99": late["p99"], "max": late["max"],
+    return {"mode": mode, "code": "this" if tree == ROOT else tree.name, "exit": code, "p50": late["p50"], "p99": late["p99"], "max": late["max"],
             "view": served.removeprefix("view: "), "client_messages": stats.get("messages")}
 
 
@@ -96,6 +103,7 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=2)
     p.add_argument("--robots", type=int, help="override robots.count (missions with generated initial positions)")
     p.add_argument("--out", type=Path, default=Path("/tmp/bench_view"))
+    p.add_argument("--compare", type=Path, metavar="TREE", help="also run the view modes with this tree's code")
     args = p.parse_args()
     raw = yaml.safe_load(args.mission.read_text())
     raw.update({"duration": args.duration, "name": "bench-view"})
@@ -104,18 +112,25 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     mission = args.out / "bench-view.yaml"
     mission.write_text(yaml.safe_dump(raw))
+    trees = [ROOT] + ([args.compare.resolve()] if args.compare else [])
+    runs = [("none", ROOT)] + [(mode, tree) for mode in ("reading", "stuck") for tree in trees]
     rows = []
     for rep in range(args.reps):
-        for mode in ("none", "reading", "stuck"):
-            r = run_once(mission, args.out / f"{mode}-{rep}", args.speed, mode)
+        for mode, tree in runs:
+            tag = "" if tree == ROOT else f"-{tree.name}"
+            r = run_once(mission, args.out / f"{mode}{tag}-{rep}", args.speed, mode, tree)
+            r["rep"] = rep + 1
             rows.append(r)
             print(json.dumps(r), file=sys.stderr, flush=True)
     print(f"{raw['robots']['count']} robots, T = {raw['sample_time']} s, {args.duration:g} s at {args.speed:g}x "
           f"(tick period {1e3 * raw['sample_time'] / args.speed:.0f} ms)\n")
-    print("| view | rep | exit | lateness p50 [ms] | p99 [ms] | max [ms] | frames (launcher) | messages read by the client |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-    for k, r in enumerate(rows):
-        print(f"| {r['mode']} | {k // 3 + 1} | {r['exit']} | {r['p50']:.2f} | {r['p99']:.2f} | {r['max']:.2f} | "
+    code = "code | " if args.compare else ""
+    print(f"| view | {code}rep | exit | lateness p50 [ms] | p99 [ms] | max [ms] | the launcher's line `view:` | "
+          "messages read by the client |")
+    print("| --- | " + ("--- | " if args.compare else "") + "--- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        c = f"{r['code'] if r['mode'] != 'none' else '-'} | " if args.compare else ""
+        print(f"| {r['mode']} | {c}{r['rep']} | {r['exit']} | {r['p50']:.2f} | {r['p99']:.2f} | {r['max']:.2f} | "
               f"{r['view'] or '-'} | {r['client_messages'] if r['client_messages'] is not None else '-'} |")
 
 
