@@ -140,9 +140,10 @@ def _view_args(p: argparse.ArgumentParser, *, sim: bool = False) -> None:
                    help="whose estimates are drawn as ghosts: all, none or a robot id "
                         "(default: all up to 6 robots, robot 0 beyond)")
     if not sim:
-        g.add_argument("--view-nice", type=int, default=19, metavar="N",
-                       help="the view's process runs at niceness N, 0..19 (default 19, the lowest priority, "
-                            "and SCHED_IDLE: it never takes the CPU from a robot)")
+        g.add_argument("--view-nice", type=int, default=10, metavar="N",
+                       help="the view's process runs at niceness N, 0..19 (default 10: a robot that wakes up "
+                            "runs first; 19: also SCHED_IDLE, the view only gets the CPU nobody else wants; "
+                            "0: as the robots)")
     if sim:
         g.add_argument("--view-wait", type=float, default=0.0, metavar="S",
                        help="after the first tick, wait up to S seconds for a viewer to subscribe")
@@ -165,7 +166,7 @@ def _start_view(args: argparse.Namespace, what: str, process: bool = False) -> A
     wait = getattr(args, "view_wait", 0.0) or 0.0
     if wait < 0:
         raise FleetError(f"--view-wait: must be >= 0 s, got {wait:g}")
-    nice = getattr(args, "view_nice", 19)
+    nice = getattr(args, "view_nice", 10)
     if not 0 <= nice <= 19:
         raise FleetError(f"--view-nice: expected 0..19, got {nice}")
     live = (ViewProcess(port, args.view_host, name=what, preload=args.mission, nice=nice) if process

@@ -42,8 +42,11 @@ from typing import Any
 from runtime.errors import FleetError
 from runtime.hubproc import parent_death_signal
 
-VIEW_NICE = 19
-"""The niceness the view asks for: the lowest priority."""
+VIEW_NICE = 10
+"""The niceness the view asks for by default (``fleet run --view-nice``): a weight of 110 against a
+robot's 1024 (the kernel's table ``sched_prio_to_weight``), so that a robot that wakes up is run
+before it, yet a view on a machine others keep busy still draws a few frames a second. 19 (weight
+15, and SCHED_IDLE) starved it: 3 frames of 101 at 20 robots (docs/benchmarks.md, "Live view")."""
 
 
 def _set_autogroup_nice(nice: int, tries: int = 20) -> bool:

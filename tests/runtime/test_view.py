@@ -460,9 +460,11 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.processes
-def test_the_view_process_yields_the_cpu_and_goes_with_its_parent() -> None:
+@pytest.mark.parametrize("nice", [None, 19])
+def test_the_view_process_yields_the_cpu_and_goes_with_its_parent(nice: int | None) -> None:
     """fleet run's view runs in a session of its own (its own autogroup) whose autogroup and threads
-    are at niceness 19, every thread SCHED_IDLE; it serves; killed with -9, its parent takes it along."""
+    are at niceness 10 (default) or 19, every thread SCHED_IDLE at 19; it serves; when its parent is
+    killed with -9, it goes too."""
     import os
     import select
     import subprocess
@@ -471,8 +473,10 @@ def test_the_view_process_yields_the_cpu_and_goes_with_its_parent() -> None:
     from tests.conftest import ROOT
     from tests.runtime.fleetproc import kill_pids, wait_until
 
-    code = ("import time\nfrom runtime.viewproc import ViewProcess\nv = ViewProcess(0)\n"
+    arg = "" if nice is None else f", nice={nice}"
+    code = (f"import time\nfrom runtime.viewproc import ViewProcess\nv = ViewProcess(0{arg})\n"
             "print(v.pid, v.port, flush=True)\ntime.sleep(600)\n")
+    want = 10 if nice is None else nice
     parent = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     pid = None
     try:
@@ -481,10 +485,10 @@ def test_the_view_process_yields_the_cpu_and_goes_with_its_parent() -> None:
         pid, port = (int(v) for v in parent.stdout.readline().split())
         assert os.getsid(pid) == pid
         for tid in (int(t) for t in os.listdir(f"/proc/{pid}/task")):
-            assert os.sched_getscheduler(tid) == os.SCHED_IDLE
-            assert os.getpriority(os.PRIO_PROCESS, tid) == 19
+            assert os.sched_getscheduler(tid) == (os.SCHED_IDLE if want == 19 else os.SCHED_OTHER)
+            assert os.getpriority(os.PRIO_PROCESS, tid) == want
         if Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1":
-            assert Path(f"/proc/{pid}/autogroup").read_text().split()[-2:] == ["nice", "19"]
+            assert Path(f"/proc/{pid}/autogroup").read_text().split()[-2:] == ["nice", str(want)]
         client = FoxgloveClient("127.0.0.1", port, timeout=60)
         client.wait_for(lambda c: c.server_info is not None, 60, "the server's info")
         client.close()
@@ -508,7 +512,8 @@ def test_the_view_process_says_what_it_served_when_closed() -> None:
         assert view.proc.returncode == 0
         assert view.stats is not None
         assert (view.stats["offered"], view.stats["sent"], view.stats["dropped"]) == (0, 0, 0)
-        assert view.summary().startswith("view: 0 frames served, none dropped; its process ran at nice 19 ")
+        assert view.summary().startswith("view: 0 frames served, none dropped; its process ran at nice 10 "
+                                          "(autogroup, threads) and used ")
         view.close()  # twice: nothing more
     finally:
         view.kill()
