@@ -4,9 +4,11 @@ The view (following the robots' recordings, building the scene, the Foxglove Web
 server: :class:`runtime.view.RunFollower` and :class:`runtime.view.LiveServer`) costs CPU in
 proportion to the fleet, and on a machine the robots saturate that CPU is taken from them: in
 the launcher process, at 20 robots on 2 cores, it raised the robots' p99 tick lateness from 9 to
-22 ms (docs/benchmarks.md, "Live view"). So it runs in a child process that asks the kernel to
-run it only when the robots do not need the CPU (:func:`lower_priority`), in a session of its
-own (its own autogroup, see below).
+22 ms (docs/benchmarks.md, "Live view"). So it runs in a child process, in a session of its own
+(its own autogroup, see :func:`lower_priority`), at a low priority: a robot that wakes up is run
+before it, and on a saturated machine it gets a small share of the CPU. It also builds at most
+one frame per poll of the recordings (:class:`runtime.view.RunFollower`), and its niceness and
+the CPU time it used are said in the run's last line ``view: ...``.
 
 The child starts its server at the launcher's priority (before any robot runs), prints one JSON
 line on stdout (``{"port": P}``, or ``{"error": ...}``), then lowers the priority of all its
