@@ -317,7 +317,7 @@ class Launcher:
                  f"hub {endpoint}; start in {self.cfg.start_lead:g} s at speed {self.cfg.speed:g}x")
         self.started = True
         self.timing["start_unix_ns"] = start.t0_unix_ns
-        if self.cfg.view is not None:  # a process of its own, at the lowest priority: it reads their recordings
+        if self.cfg.view is not None:  # a process of its own, at a low priority: it reads their recordings
             self.follower = self.cfg.view.follow(mission_file, run_dir,
                                                  events=lambda: sorted(self.fault_events + self.hub_events,
                                                                        key=lambda e: e["t"]), **self.cfg.view_options)
