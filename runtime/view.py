@@ -14,10 +14,11 @@ carries them to three places:
   it, and one thread of its own hands frames to the server, whose per-client backlog
   (``message_backlog_size``) drops the oldest messages of a client that does not read.
   A slow or stuck viewer costs the tick loop nothing but a failed ``put_nowait``.
-- :class:`RunFollower`: ``fleet run --view``. The launcher process follows the robots' own
-  recordings (``robots/robot-<i>.mcap``, flushed every tick) as they grow, groups them by
-  tick as ``fleet merge`` does, and feeds the scene to the live server: the robots'
-  processes are not touched at all.
+- :class:`RunFollower`: ``fleet run --view``. The view's own process (:mod:`runtime.viewproc`,
+  at a low priority) follows the robots' own recordings (``robots/robot-<i>.mcap``, flushed
+  every tick) as they grow, groups them by tick as ``fleet merge`` does, and feeds the scene of
+  the newest ready tick to the live server, one frame per poll at most: the robots' processes
+  are not touched at all.
 - :class:`Replay`: ``fleet view RUN_DIR`` serves a finished ``run.mcap`` with playback
   control (play, pause, seek, speed: the server's ``PlaybackControl`` capability).
 

@@ -294,6 +294,9 @@ def test_view_on_a_port_in_use_is_one_line_exit_2(tmp_path: Path, capsys: pytest
                      "--view-estimates", "4"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert err == [f"fleet {cmd}: error: --view-estimates: no robot 4 in a fleet of 4 (0..3)"]
+    assert main(["run", str(CONFIGS / "quick.yaml"), "--out", str(tmp_path / "run"), "--view", "0",
+                 "--view-nice", "20"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == ["fleet run: error: --view-nice: expected 0..19, got 20"]
     assert not (tmp_path / "run").exists()
 
 
