@@ -142,8 +142,7 @@ def _view_args(p: argparse.ArgumentParser, *, sim: bool = False) -> None:
     if not sim:
         g.add_argument("--view-nice", type=int, default=10, metavar="N",
                        help="the view's process runs at niceness N, 0..19 (default 10: a robot that wakes up "
-                            "runs first; 19: also SCHED_IDLE, the view only gets the CPU nobody else wants; "
-                            "0: as the robots)")
+                            "is preferred to it; 19: also SCHED_IDLE; 0: the robots' priority; docs/view.md)")
     if sim:
         g.add_argument("--view-wait", type=float, default=0.0, metavar="S",
                        help="after the first tick, wait up to S seconds for a viewer to subscribe")
