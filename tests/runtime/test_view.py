@@ -11,6 +11,7 @@ events (lines printed, messages received) with timeouts; processes are killed by
 from __future__ import annotations
 
 import re
+import sys
 import threading
 from collections import defaultdict
 from pathlib import Path
@@ -463,6 +464,7 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.processes
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="niceness per thread, autogroups, /proc: Linux")
 @pytest.mark.parametrize("nice", [None, 19])
 def test_the_view_process_yields_the_cpu_and_goes_with_its_parent(nice: int | None) -> None:
     """fleet run's view runs in a session of its own (its own autogroup) whose autogroup and threads
@@ -471,7 +473,6 @@ def test_the_view_process_yields_the_cpu_and_goes_with_its_parent(nice: int | No
     import os
     import select
     import subprocess
-    import sys
 
     from tests.conftest import ROOT
     from tests.runtime.fleetproc import kill_pids, wait_until
