@@ -11,6 +11,7 @@ events (lines printed, messages received) with timeouts; processes are killed by
 from __future__ import annotations
 
 import re
+import sys
 import threading
 from collections import defaultdict
 from pathlib import Path
@@ -203,25 +204,31 @@ def _collect_poses(client: FoxgloveClient, n: int, until_closed: bool = True, li
 @pytest.mark.processes
 def test_fleet_run_view_serves_the_poses_it_records(tmp_path: Path) -> None:
     """A client subscribed to a running fleet run --view receives every robot's pose, and each
-    pose is the one the run recorded for that robot and tick."""
+    pose is the one the run recorded for that robot and tick, the last tick included (drawn when
+    the run ends). The view runs here at the robots' priority (--view-nice 0): at its default,
+    the lowest, how many ticks it draws while the robots run depends on the CPU others leave it
+    (test_the_view_process_yields_the_cpu_and_goes_with_its_parent)."""
     path = _mission(tmp_path, "quick.yaml", "viewrun", duration=9.0)
     out = tmp_path / "run"
-    with fleet_process(["run", str(path), "--out", str(out), "--no-progress", "--view", "0"]) as p:
+    with fleet_process(["run", str(path), "--out", str(out), "--no-progress", "--view", "0", "--view-nice", "0"]) as p:
         port = _address(p, 60)
         client = FoxgloveClient("127.0.0.1", port, timeout=60)
         assert client.subprotocol in ("foxglove.sdk.v1", "foxglove.websocket.v1")
-        client.wait_for(lambda c: all(c.topic_channel(f"/robot/{i}/pose") for i in range(4)), 60,
-                        "the robots' pose channels")
+        topics = [f"/robot/{i}/pose" for i in range(4)] + ["/scene/robots", "/fleet/metrics"]
+        client.wait_for(lambda c: all(c.topic_channel(topic) for topic in topics), 60, "the channels")
         assert client.server_info is not None
         assert "time" in client.server_info["capabilities"]
-        client.subscribe([f"/robot/{i}/pose" for i in range(4)] + ["/scene/robots", "/fleet/metrics"])
+        client.subscribe(topics)
         got = _collect_poses(client, 4)  # until the run ends and the server goes
         client.close()
         assert p.wait(timeout=120) == 0, "".join(p.out + p.err)
     assert any("frames served" in line for line in p.out), "".join(p.out)
     truth = states(out, 4)
+    last = max(truth[0])
+    assert last == 9_000_000_000
     for i in range(4):
         assert len(got[i]) >= 10, f"robot {i}: only {len(got[i])} poses served"
+        assert max(got[i]) == last, f"robot {i}: the last tick was not served"
         for stamp, xy in got[i].items():
             assert stamp in truth[i]
             assert list(xy) == pytest.approx(truth[i][stamp], abs=1e-12)
@@ -288,6 +295,9 @@ def test_view_on_a_port_in_use_is_one_line_exit_2(tmp_path: Path, capsys: pytest
                      "--view-estimates", "4"]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert err == [f"fleet {cmd}: error: --view-estimates: no robot 4 in a fleet of 4 (0..3)"]
+    assert main(["run", str(CONFIGS / "quick.yaml"), "--out", str(tmp_path / "run"), "--view", "0",
+                 "--view-nice", "20"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == ["fleet run: error: --view-nice: expected 0..19, got 20"]
     assert not (tmp_path / "run").exists()
 
 
@@ -364,3 +374,150 @@ def test_a_large_fleet_keeps_the_scene_of_every_kth_tick(tmp_path: Path) -> None
     _chans, msgs = mcap_channels(tmp_path / "run" / "run.mcap")
     assert [s for s, _ in msgs["/scene/robots"]] == [round(k * 0.3e9) for k in range(0, 21, 3)]
     assert len(msgs["/fleet/metrics"]) == 21
+
+
+def _cut_after(path: Path, stamp_ns: int) -> None:
+    """Cut an unchunked MCAP file just after its message logged at ``stamp_ns`` (a killed writer)."""
+    import struct
+
+    buf = path.read_bytes()
+    pos = 8  # the magic
+    while pos + 9 <= len(buf):
+        op = buf[pos]
+        (length,) = struct.unpack_from("<Q", buf, pos + 1)
+        end = pos + 9 + length
+        if op == 0x05 and struct.unpack_from("<Q", buf, pos + 9 + 6)[0] == stamp_ns:
+            path.write_bytes(buf[:end])
+            return
+        pos = end
+    raise AssertionError(f"{path}: no message at {stamp_ns} ns")
+
+
+class _Collect:
+    """A stand-in for the live server: what the follower offers it."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[float, list[Any]]] = []
+        self.errors: list[str] = []
+
+    def offer(self, t: float, items: list[Any]) -> bool:
+        self.frames.append((t, items))
+        return True
+
+
+def _poses(items: list[Any]) -> dict[int, list[float]]:
+    out = {}
+    for e in items:
+        if e.topic.endswith("/pose"):
+            m = decode_strict(message_class(e.schema_name, e.schema_data), e.data)
+            out[int(e.topic.split("/")[2])] = [m.pose.position.x, m.pose.position.y]
+    return out
+
+
+def test_the_follower_draws_the_newest_ready_tick_and_counts_those_it_passes_over(tmp_path: Path) -> None:
+    """fleet run --view's follower builds at most one frame per poll: of the ticks that became ready,
+    the newest (a follower kept off the CPU jumps ahead instead of catching up), the others counted.
+    A robot whose recording stopped is drawn where its last tick put it, and held back the ticks
+    after it until the others were 3 ticks further (or the run ended)."""
+    from runtime import missionfile
+    from runtime.view import RunFollower
+    from tests.runtime.fleetproc import record_as_agents
+
+    path = _mission(tmp_path, "quick.yaml", "follow", duration=3.0)  # T = 0.3 s: ticks 0 .. 10
+    run = tmp_path / "run"
+    record_as_agents(path, run)
+    truth: dict[int, dict[int, list[float]]] = {}
+    for i in range(4):
+        truth[i] = {round(t / 0.3): msg["record"]["true_position"]
+                    for _topic, t, msg in read_messages(run / "robots" / f"robot-{i}.mcap")}
+    _cut_after(run / "robots" / "robot-3.mcap", 1_500_000_000)  # robot 3 recorded ticks 0 .. 5 only
+    app, mission = missionfile.load(run / "mission.yaml")
+    live = _Collect()
+    follower = RunFollower(app, mission, run, live, poll=3600.0)  # stepped here, not by its thread
+    try:
+        follower.step()
+        # ticks 0 .. 7 ready (8 needs robot 3, or another robot at 11): 7 drawn, 0 .. 6 passed over
+        assert [round(t / 0.3) for t, _ in live.frames] == [7]
+        assert follower.stats() == {"drawn": 1, "skipped": 7}
+        got = _poses(live.frames[0][1])
+        for i in range(3):
+            assert got[i] == pytest.approx(truth[i][7], abs=1e-12)
+        assert got[3] == pytest.approx(truth[3][5], abs=1e-12)  # down where its last tick put it
+        follower.step()
+        assert len(live.frames) == 1  # nothing new ready
+        follower.step(final=True)  # the run is over: the newest, 10 (8 and 9 passed over)
+        assert [round(t / 0.3) for t, _ in live.frames] == [7, 10]
+        assert follower.stats() == {"drawn": 2, "skipped": 9}
+        got = _poses(live.frames[1][1])
+        assert got[0] == pytest.approx(truth[0][10], abs=1e-12)
+        assert got[3] == pytest.approx(truth[3][5], abs=1e-12)
+    finally:
+        follower.close()
+    assert live.errors == []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.processes
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="niceness per thread, autogroups, /proc: Linux")
+@pytest.mark.parametrize("nice", [None, 19])
+def test_the_view_process_yields_the_cpu_and_goes_with_its_parent(nice: int | None) -> None:
+    """fleet run's view runs in a session of its own (its own autogroup) whose autogroup and threads
+    are at niceness 10 (default) or 19, every thread SCHED_IDLE at 19; it serves; when its parent is
+    killed with -9, it goes too."""
+    import os
+    import select
+    import subprocess
+
+    from tests.conftest import ROOT
+    from tests.runtime.fleetproc import kill_pids, wait_until
+
+    arg = "" if nice is None else f", nice={nice}"
+    code = (f"import time\nfrom runtime.viewproc import ViewProcess\nv = ViewProcess(0{arg})\n"
+            "print(v.pid, v.port, flush=True)\ntime.sleep(600)\n")
+    want = 10 if nice is None else nice
+    parent = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    pid = None
+    try:
+        assert parent.stdout is not None
+        assert select.select([parent.stdout], [], [], 60)[0], "the view process did not start"
+        pid, port = (int(v) for v in parent.stdout.readline().split())
+        assert os.getsid(pid) == pid
+        for tid in (int(t) for t in os.listdir(f"/proc/{pid}/task")):
+            assert os.sched_getscheduler(tid) == (os.SCHED_IDLE if want == 19 else os.SCHED_OTHER)
+            assert os.getpriority(os.PRIO_PROCESS, tid) == want
+        if Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1":
+            assert Path(f"/proc/{pid}/autogroup").read_text().split()[-2:] == ["nice", str(want)]
+        client = FoxgloveClient("127.0.0.1", port, timeout=60)
+        client.wait_for(lambda c: c.server_info is not None, 60, "the server's info")
+        client.close()
+        parent.kill()
+        parent.wait(timeout=30)
+        wait_until(lambda: not _alive(pid), 30, "the view process to go with its parent")
+    finally:
+        kill_pids([parent.pid] + ([pid] if pid else []))
+        parent.wait(timeout=30)
+        if parent.stdout is not None:
+            parent.stdout.close()
+
+
+@pytest.mark.processes
+def test_the_view_process_says_what_it_served_when_closed() -> None:
+    from runtime.viewproc import ViewProcess
+
+    view = ViewProcess(0)
+    try:
+        view.close()
+        assert view.proc.returncode == 0
+        assert view.stats is not None
+        assert (view.stats["offered"], view.stats["sent"], view.stats["dropped"]) == (0, 0, 0)
+        assert view.summary().startswith("view: 0 frames served, none dropped; its process ran at nice 10 "
+                                          "(autogroup, threads) and used ")
+        view.close()  # twice: nothing more
+    finally:
+        view.kill()
