@@ -20,12 +20,12 @@ from robots import formation, references
 from robots.fields import MAX_ROBOTS
 from robots.plants.spec import PlantSpec, check_initial, parse_plant
 from robots.types import ControlLaw, Gains
-from runtime import missionfile, schema
+from runtime import missionfile, runspec, schema
 from runtime.errors import MissionError
-from runtime.faults import NetworkFaults, check_override_edges, parse_network_faults
-from runtime.robotfaults import RobotFaults, parse_robot_faults
-from runtime.runspec import Links, RunSpec, Timing, default_max_age, tick_count
-from runtime.topology import Schedule, parse_schedule
+from runtime.faults import NetworkFaults
+from runtime.robotfaults import RobotFaults
+from runtime.runspec import RunSpec, tick_count
+from runtime.topology import Schedule
 
 LAWS = formation.KINDS
 """The control laws (written once, in robots/formation.py)."""
@@ -34,9 +34,6 @@ MAX_TICKS = 1_000_000
 MAX_RECORD_BYTES = 1e9
 """Largest estimated recording (run.mcap) without ``allow_large: true``: the summary and
 the figures read a whole recording into memory."""
-MAX_FAULTS = 1000
-"""Longest ``faults``, ``network.partitions`` and ``network.links`` lists (``fleet check``
-of 1000 stalls takes about 5 s; its cost grows with the square of the count)."""
 # Recording cost, measured with fleet sim (docs/missions.md): about 1000 bytes per robot
 # and tick (its state, the fleet metrics and reference, its link counters), 20 bytes per
 # recorded estimate value, and the plant's own (UnicycleSpec.record_bytes_per_tick: about 800).
@@ -62,19 +59,38 @@ class Mission:
     max_speed: float | None
     observer_init: str
     reference: Any  # robots.references.Reference
-    topology: Schedule
-    max_age: float
-    link_timeout: float | None
-    min_usable_ratio: float | None
+    run: RunSpec  # the runtime's part: timing, topology, links, faults (runtime.runspec.from_sections)
     plant: PlantSpec
     record: RecordSpec
-    robot_faults: RobotFaults
-    network_faults: NetworkFaults
     raw: dict[str, Any] = field(repr=False, compare=False)
     source: str = ""
     allow_large: bool = False
     spec: Any = field(default=None, repr=False, compare=False)  # the validated robots.fields.MissionSpec
     initial_spec: Any = field(default=None, repr=False, compare=False)  # robots.initial, defaults filled in
+
+    @property
+    def topology(self) -> Schedule:
+        return self.run.topology
+
+    @property
+    def max_age(self) -> float:
+        return self.run.links.max_age
+
+    @property
+    def link_timeout(self) -> float | None:
+        return self.run.links.link_timeout
+
+    @property
+    def min_usable_ratio(self) -> float | None:
+        return self.run.links.min_usable_ratio
+
+    @property
+    def network_faults(self) -> NetworkFaults:
+        return self.run.network_faults
+
+    @property
+    def robot_faults(self) -> RobotFaults:
+        return self.run.robot_faults
 
     @property
     def needs_truth(self) -> bool:
@@ -96,21 +112,9 @@ class Mission:
         """Ticks at t_k = k*T for k = 0 .. n_ticks-1, covering [0, duration]."""
         return self.run_spec().timing.n_ticks
 
-    @functools.cached_property
-    def _run_spec(self) -> RunSpec:
-        return RunSpec(
-            timing=Timing(self.sample_time, self.duration),
-            topology=self.topology,
-            links=Links(self.max_age, self.link_timeout, self.min_usable_ratio),
-            network_faults=self.network_faults,
-            robot_faults=self.robot_faults,
-            needs_truth=self.needs_truth,
-            allow_large=self.allow_large,
-        )
-
     def run_spec(self) -> RunSpec:
-        """What the runtime reads of this mission (built once)."""
-        return self._run_spec
+        """What the runtime reads of this mission (built once, by the runtime: ``runtime.runspec.from_sections``)."""
+        return self.run
 
     def resolved(self) -> dict[str, Any]:
         """The mission with every default filled in, as written into a run directory (mission.yaml).
@@ -212,40 +216,17 @@ def parse(raw: Any, source: str = "") -> Mission:
         raise MissionError("control.scale", "only the 'scaled' law takes scale")
     law = ControlLaw(kind, gains.centroid, gains.formation, sf1, sf2)
 
-    topology = parse_schedule(spec.topology, "topology", n, duration)
-
-    net = schema.Section(spec.network, "network")
-    net_raw = net.raw
-    max_age = net.number("max_age", default_max_age(T), lo=0.0, lo_open=True)
-    link_timeout = net.get("link_timeout", None)
-    if link_timeout is not None:
-        link_timeout = schema.number(link_timeout, "network.link_timeout", lo=0.0, lo_open=True)
-    min_usable = net.get("min_usable_ratio", None)
-    if min_usable is not None:
-        min_usable = schema.number(min_usable, "network.min_usable_ratio", lo=0.0, hi=1.0)
-    _bounded_list(net_raw.get("partitions"), "network.partitions")
-    _bounded_list(net_raw.get("links"), "network.links")
-    network_faults = parse_network_faults(
-        {k: v for k, v in net_raw.items() if k not in ("max_age", "link_timeout", "min_usable_ratio")} or None, "network", n)
-    check_override_edges(net_raw.get("links"), "network.links", topology)
-
-    robot_faults = parse_robot_faults(_bounded_list(spec.faults, "faults"), "faults", n, duration, dims)
+    run = runspec.from_sections(topology=spec.topology, network=spec.network, faults=spec.faults, n_robots=n,
+                                dims=dims, sample_time=T, duration=duration, needs_truth=plant.needs_truth,
+                                allow_large=allow_large)
 
     return Mission(
         name=name, fleet=fleet, seed=seed, n_robots=n, dims=dims, initial=initial,
         sample_time=T, duration=duration, gains=gains, law=law, max_speed=max_speed,
-        observer_init=spec.observer.initial, reference=reference, topology=topology, max_age=max_age,
-        link_timeout=link_timeout, min_usable_ratio=min_usable,
-        plant=plant, record=record, robot_faults=robot_faults, network_faults=network_faults, raw=dict(raw), source=source,
+        observer_init=spec.observer.initial, reference=reference, run=run,
+        plant=plant, record=record, raw=dict(raw), source=source,
         allow_large=allow_large, spec=spec, initial_spec=initial_spec,
     )
-
-
-def _bounded_list(raw: Any, path: str) -> Any:
-    """Fault schedules: fleet check compares every interval with every fault (quadratic)."""
-    if isinstance(raw, list) and len(raw) > MAX_FAULTS:
-        raise MissionError(path, f"expected a list of at most {MAX_FAULTS} items, got {len(raw)}")
-    return raw
 
 
 def _robot_count(robots: _fields.RobotsSpec) -> int:

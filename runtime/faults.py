@@ -35,12 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
 from runtime.envelope import open_payload
 from runtime.errors import MissionError
 from runtime.keys import est_key
-from runtime.topology import Edge, Schedule, parse_edges
+from runtime.topology import Edge, Schedule
 from runtime.transport.base import PubSub, Subscription
 
 DROP_REASONS = ("partition", "loss", "burst")
@@ -278,94 +277,7 @@ class NetworkFaults:
         return out + [p.window for p in self.partitions if p.separates(j, i)]
 
 
-# ----------------------------------------------------------------------------- parsing
-
-_MODEL_KEYS = ("loss", "burst", "delay", "duplicate")
-
-
-@schema.mission_parser
-def parse_network_faults(raw: object, path: str, n_robots: int) -> NetworkFaults:
-    """Parse the mission's ``network:`` section (without ``max_age``).
-
-    Keys: ``loss``, ``burst: {p_gb, p_bg, loss_good = 0, loss_bad = 1}``,
-    ``delay: {mean, jitter = 0, dist = uniform}``, ``duplicate`` (the fleet-wide
-    default, on every link), ``links:`` (a list of overrides ``{edges, window,
-    loss, burst, delay, duplicate}``; without ``edges`` an override covers every
-    link, without ``window`` all the time; later entries win) and
-    ``partitions:`` (a list of ``{window, groups}``).
-
-    An override's unspecified fields inherit from the fleet-wide default (not
-    from earlier overrides); ``burst`` and ``delay`` are replaced as a whole, and
-    ``burst: null`` / ``delay: null`` switch an inherited one off.
-    """
-    sec = schema.Section(raw, path)
-    default = _parse_model(sec, _NO_FAULT)
-    rules = [LinkRule(default)]
-    for k, item in enumerate(schema.sequence(sec.get("links", []), sec.path_of("links"))):
-        rules.append(_parse_rule(item, schema.join(sec.path_of("links"), k), default, n_robots))
-    partitions = [
-        _parse_partition(item, schema.join(sec.path_of("partitions"), k), n_robots)
-        for k, item in enumerate(schema.sequence(sec.get("partitions", []), sec.path_of("partitions")))
-    ]
-    sec.done()
-    return NetworkFaults(tuple(rules), tuple(partitions))
-
-
-def _parse_model(sec: schema.Section, base: LinkModel) -> LinkModel:
-    loss = sec.number("loss", base.loss, lo=0.0, hi=1.0)
-    duplicate = sec.number("duplicate", base.duplicate, lo=0.0, hi=1.0)
-    burst = base.burst
-    if sec.has("burst"):
-        b = sec.get("burst")
-        burst = None if b is None else _parse_burst(schema.Section(b, sec.path_of("burst")))
-    delay = base.delay
-    if sec.has("delay"):
-        d = sec.get("delay")
-        delay = None if d is None else _parse_delay(schema.Section(d, sec.path_of("delay")))
-    return LinkModel(loss=loss, burst=burst, delay=delay, duplicate=duplicate)
-
-
-def _parse_burst(sec: schema.Section) -> GilbertElliott:
-    ge = GilbertElliott(
-        p_gb=sec.number("p_gb", lo=0.0, hi=1.0),
-        p_bg=sec.number("p_bg", lo=0.0, hi=1.0),
-        loss_good=sec.number("loss_good", 0.0, lo=0.0, hi=1.0),
-        loss_bad=sec.number("loss_bad", 1.0, lo=0.0, hi=1.0),
-    )
-    sec.done()
-    return ge
-
-
-def _parse_delay(sec: schema.Section) -> Delay:
-    d = Delay(
-        mean=sec.number("mean", lo=0.0),
-        jitter=sec.number("jitter", 0.0, lo=0.0),
-        dist=sec.choice("dist", DELAY_DISTS, "uniform"),
-    )
-    sec.done()
-    return d
-
-
-def _parse_window(raw: object, path: str) -> Window:
-    t0, t1 = schema.vector(raw, path, 2)
-    if not 0.0 <= t0 < t1:
-        raise schema.fail(path, "a window [t0, t1] with 0 <= t0 < t1 [s]", raw)
-    return (t0, t1)
-
-
-def _parse_rule(raw: object, path: str, default: LinkModel, n_robots: int) -> LinkRule:
-    sec = schema.Section(raw, path)
-    links = None
-    if sec.has("edges"):
-        p = sec.path_of("edges")
-        edges = sec.get("edges")
-        if not schema.sequence(edges, p):
-            raise schema.fail(p, "a non-empty list of edges [j, i] (omit 'edges' for every link)", edges)
-        links = parse_edges(edges, p, n_robots)
-    window = _parse_window(sec.get("window"), sec.path_of("window")) if sec.has("window") else None
-    model = _parse_model(sec, default)
-    sec.done()
-    return LinkRule(model, links, window)
+# ----------------------------------------------------------------------------- checks
 
 
 def check_override_edges(raw_links: object, path: str, schedule: Schedule) -> None:
@@ -385,28 +297,6 @@ def check_override_edges(raw_links: object, path: str, schedule: Schedule) -> No
                 raise MissionError(schema.join(schema.join(schema.join(path, k), "edges"), m),
                                    f"link {j} -> {i} is in no topology graph of the mission (robot {j} never "
                                    f"sends to {i}), so this override would change nothing")
-
-
-def _parse_partition(raw: object, path: str, n_robots: int) -> Partition:
-    sec = schema.Section(raw, path)
-    window = _parse_window(sec.get("window"), sec.path_of("window"))
-    gpath = sec.path_of("groups")
-    groups: list[frozenset[int]] = []
-    seen: set[int] = set()
-    for g, members in enumerate(schema.sequence(sec.get("groups"), gpath, min_len=1)):
-        p = schema.join(gpath, g)
-        group: set[int] = set()
-        for m, value in enumerate(schema.sequence(members, p, min_len=1)):
-            r = schema.integer(value, schema.join(p, m))
-            if not 0 <= r < n_robots:
-                raise MissionError(schema.join(p, m), f"robot {r} does not exist (robots.count is {n_robots})")
-            if r in seen:
-                raise MissionError(schema.join(p, m), f"robot {r} is already in another group")
-            seen.add(r)
-            group.add(r)
-        groups.append(frozenset(group))
-    sec.done()
-    return Partition(window, tuple(groups))
 
 
 # ----------------------------------------------------------------------------- the wrapper

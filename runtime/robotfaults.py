@@ -42,7 +42,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
 from runtime.errors import MissionError
 
@@ -177,46 +176,8 @@ def _start_detail(f: RobotFault) -> str:
     return f"robot {f.robot} {what} for {f.duration:g} s"
 
 
-@schema.mission_parser
-def parse_robot_faults(raw: object, path: str, n_robots: int, duration: float,
-                       dims: int | None = None) -> RobotFaults:
-    """Parse ``faults:``, a list of ``{kind, robot, at, duration | offset | velocity | factor | shift}``.
-
-    ``dims`` (the robots' n) is needed for the vectors of ``bias`` and ``map_offset``."""
-    if raw is None:
-        return RobotFaults()
-    out: list[RobotFault] = []
-    for k, item in enumerate(schema.sequence(raw, path)):
-        p = schema.join(path, k)
-        sec = schema.Section(item, p)
-        kind = sec.choice("kind", KINDS)
-        robot = sec.integer("robot", lo=0)
-        if robot >= n_robots:
-            raise MissionError(sec.path_of("robot"), f"robot {robot} does not exist (robots.count is {n_robots})")
-        if kind == "clock_offset":
-            offset = sec.number("offset")
-            out.append(RobotFault(kind, robot, offset=offset))
-        else:
-            at = sec.number("at", lo=0.0, hi=duration)
-            dur = sec.number("duration", lo=0.0, lo_open=True) if kind in WINDOWED else 0.0
-            extra: dict = {}
-            if kind in ("bias", "map_offset"):
-                key = "velocity" if kind == "bias" else "shift"
-                if dims is None:
-                    raise MissionError(sec.path_of(key), "this mission kind has no robot dimension for it")
-                if not sec.has(key):
-                    raise MissionError(sec.path_of(key), f"required for {kind}: a list of {dims} numbers")
-                extra[key] = schema.vector(sec.get(key), sec.path_of(key), dims)
-            elif kind == "slip":
-                extra["factor"] = sec.number("factor", lo=0.0, hi=1.0)
-            out.append(RobotFault(kind, robot, at=at, duration=dur, **extra))
-        sec.done()
-    faults = RobotFaults(tuple(out))
-    _check_sequence(faults, path)
-    return faults
-
-
-def _check_sequence(faults: RobotFaults, path: str) -> None:
+def check_sequence(faults: RobotFaults, path: str) -> None:
+    """Refuse a schedule a process cannot follow (a second kill, a restart of a live robot, a dead one stalled)."""
     dead: dict[int, bool] = {}
     for f in faults.timed():
         k = faults.faults.index(f)

@@ -2,7 +2,11 @@
 
 An application parses its mission file however it likes; the runtime never reads
 the application's fields. It reads one :class:`RunSpec`, which the mission hands
-over (``mission.run_spec()``, declared in :class:`runtime.app.MissionLike`):
+over (``mission.run_spec()``, declared in :class:`runtime.app.MissionLike`). The
+runtime's own sections of a mission file (``topology``, ``network``, ``faults``) are
+validated by the runtime (the pydantic models of :mod:`runtime.fields`): an application
+hands them over raw to :func:`from_sections`, with the robot count, the dimension and
+the timing, and gets the RunSpec back. It holds:
 
 - :class:`Timing`: the sample time T [s], the duration [s] and the tick count,
   computed once here (:func:`tick_count`) for every part of the runtime;
@@ -21,8 +25,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
-from runtime.faults import NetworkFaults
+from runtime import fields
+from runtime.faults import NetworkFaults, check_override_edges
 from runtime.robotfaults import RobotFaults
 from runtime.topology import Schedule
 
@@ -115,3 +121,29 @@ class RunSpec:
         if self.links.min_usable_ratio is not None:
             return float(self.links.min_usable_ratio)
         return None if self.network_faults.enabled else DEFAULT_MIN_USABLE_RATIO
+
+
+def from_sections(*, topology: Any, network: Any, faults: Any, n_robots: int, dims: int, sample_time: float,
+                  duration: float, needs_truth: bool = False, allow_large: bool = False) -> RunSpec:
+    """The run spec of a mission from its raw ``topology``, ``network`` and ``faults`` sections (None: absent).
+
+    ``n_robots``, ``dims`` (the robots' n), ``sample_time`` and ``duration`` [s] are the
+    application's (validated by it: duration >= sample_time > 0); they bound robot ids, fault
+    times and vectors. Raises :class:`runtime.errors.MissionError` naming the first wrong field
+    (``network.links[1].edges[0]: ...``), in the order the sections are listed here.
+    """
+    schedule = fields.parse_schedule(topology, "topology", n_robots, duration)
+    net = fields.parse_network(network, "network")
+    max_age = net.max_age if net.max_age is not None else default_max_age(sample_time)
+    network_faults = fields.parse_network_faults(net, "network", n_robots)
+    check_override_edges(net.links, "network.links", schedule)
+    robot_faults = fields.parse_robot_faults(faults, "faults", n_robots, duration, dims)
+    return RunSpec(
+        timing=Timing(sample_time, duration),
+        topology=schedule,
+        links=Links(max_age, net.link_timeout, net.min_usable_ratio),
+        network_faults=network_faults,
+        robot_faults=robot_faults,
+        needs_truth=needs_truth,
+        allow_large=allow_large,
+    )

@@ -11,8 +11,7 @@ Two ways to read a section:
   first pydantic error into today's one-line message; :func:`document_model` declares its
   fields in the registry below, so docs/missions.md is generated from the class itself.
   Variants (``plant: {model: ...}``) are a discriminated union (:func:`keyed_union`).
-- a :class:`Section` (hand-written parsers of the runtime's sections: topology, network,
-  faults, and the references).
+- a :class:`Section` (the hand-written parsers of the references, a campaign, a hosts file).
 
 Why pydantic v2 and not msgspec: the messages. pydantic reports each error as data (the
 location as a tuple, the error type, the input, our own context), so the one-line
@@ -700,9 +699,15 @@ def _models_in(annotation: Any) -> list[type[Model]]:
     return out
 
 
-def document_model(cls: type[Model], path: str, *, when: str = "", skip: Iterable[str] = ()) -> None:
-    """Declare every field of ``cls`` (read at ``path``) and of its sub-models in the registry."""
+def document_model(cls: type[Model], path: str, *, when: str = "", skip: Iterable[str] = (),
+                   then: Mapping[str, type[Model]] | None = None) -> None:
+    """Declare every field of ``cls`` (read at ``path``) and of its sub-models in the registry.
+
+    ``then`` names the model a :class:`Raw` field is read with later (by a parser that needs the
+    mission's context): its fields are declared right after that field's own line.
+    """
     skip = set(skip)
+    then = dict(then or {})
     for name, f in cls.model_fields.items():
         key = f.alias or name
         if key in skip:
@@ -719,5 +724,5 @@ def document_model(cls: type[Model], path: str, *, when: str = "", skip: Iterabl
                 default = list(default)
         document(Field(p, extra.get("type") or _type_text(f), default, f.description or "",
                        extra.get("unit", ""), when))
-        for sub in _models_in(f.annotation):
+        for sub in _models_in(f.annotation) + ([then[key]] if key in then else []):
             document_model(sub, p, when=when)

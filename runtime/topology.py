@@ -8,13 +8,11 @@ strong connectivity and balance, and the Laplacian L of section 2.
 from __future__ import annotations
 
 import bisect
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from runtime import fields as _fields  # noqa: F401  (the documented fields)
 from runtime import schema
 from runtime.errors import MissionError
 
@@ -159,69 +157,6 @@ def proximity_graph(positions: np.ndarray, comm_range: float) -> Graph:
     n = positions.shape[0]
     edges = frozenset((j, i) for i in range(n) for j in proximity_in_neighbours(positions, i, comm_range))
     return Graph(n, edges, f"proximity<{comm_range:g}m")
-
-
-@schema.mission_parser
-def parse_schedule(raw: object, path: str, n: int, duration: float | None = None) -> Schedule:
-    """Parse ``topology:``: a list of ``{at, edges | preset | proximity}``, or a cycle
-    ``{cycle: [graph, graph, ...], every: seconds}`` repeated over the mission; default: ring."""
-    if raw is None:
-        return Schedule((0.0,), (Graph(n, preset_edges("ring", n), "ring"),))
-    if isinstance(raw, dict):
-        sec = schema.Section(raw, path)
-        cycle = schema.sequence(sec.get("cycle"), sec.path_of("cycle"), min_len=1)
-        every = sec.number("every", lo=0.0, lo_open=True)
-        sec.done()
-        if duration is None:
-            raise MissionError(path, "a cycle needs the mission duration")
-        for k, item in enumerate(cycle):
-            if not isinstance(item, dict) or "at" in item:
-                raise MissionError(schema.join(schema.join(path, "cycle"), k),
-                                   "expected a graph {edges | preset | proximity} without 'at'")
-        ratio = duration / every
-        count = int(math.floor(ratio + 1e-9)) + 1 if ratio < MAX_GRAPHS else MAX_GRAPHS + 1
-        if count > MAX_GRAPHS:
-            raise MissionError(schema.join(path, "every"), f"a cycle switching every {every:g} s over "
-                               f"{duration:g} s is {ratio + 1:.3g} graphs, more than {MAX_GRAPHS}")
-        expanded = [{**cycle[k % len(cycle)], "at": k * every} for k in range(count)]
-        try:
-            return parse_schedule(expanded, path, n)
-        except MissionError as exc:  # name the cycle entry, not the expanded one
-            raise MissionError(path + ".cycle", exc.message) from None
-    items = schema.sequence(raw, path, min_len=1, max_len=MAX_GRAPHS)
-    times: list[float] = []
-    graphs: list[Graph] = []
-    presets: dict[str, Graph] = {}  # one object per preset: a cycle repeats them
-    held = 0  # edges held by the schedule's graph objects
-    for k, item in enumerate(items):
-        p = schema.join(path, k)
-        sec = schema.Section(item, p)
-        at = sec.number("at", 0.0 if k == 0 else schema._MISSING, lo=0.0)
-        if k == 0 and at != 0.0:
-            raise MissionError(schema.join(p, "at"), f"the first topology must start at 0, got {at:g}")
-        if sum(sec.has(k) for k in ("edges", "preset", "proximity")) != 1:
-            raise MissionError(p, "give exactly one of 'edges', 'preset' or 'proximity'")
-        if sec.has("proximity"):
-            prox = sec.section("proximity")
-            comm_range = prox.number("range", lo=0.0, lo_open=True)
-            prox.done()
-            graphs.append(Graph(n, frozenset(), f"proximity<{comm_range:g}m", proximity=comm_range))
-        elif sec.has("preset"):
-            name = sec.choice("preset", PRESETS)
-            if name not in presets:
-                presets[name] = Graph(n, preset_edges(name, n), name)
-                held += len(presets[name].edges)
-            graphs.append(presets[name])
-        else:
-            graphs.append(Graph(n, parse_edges(sec.get("edges"), schema.join(p, "edges"), n), f"topology[{k}]"))
-            held += len(graphs[-1].edges)
-        if held > MAX_EDGES:
-            raise MissionError(p, f"the schedule's graphs hold more than {MAX_EDGES} edges (a cycle counts "
-                               "explicit edges at each repetition)")
-        times.append(at)
-        sec.done()
-    schema.increasing(times, path)
-    return Schedule(tuple(times), tuple(graphs))
 
 
 def parse_edges(raw: object, path: str, n: int) -> frozenset[Edge]:

@@ -399,7 +399,8 @@ def test_topology_cycle_with_too_many_switches(tmp_path: Path, capsys: pytest.Ca
 
 
 def test_a_cycle_holds_each_preset_once_and_bounds_explicit_edges() -> None:
-    from runtime.topology import MAX_EDGES, parse_schedule
+    from runtime.fields import parse_schedule
+    from runtime.topology import MAX_EDGES
 
     s = parse_schedule({"cycle": [{"preset": "complete"}, {"preset": "ring"}], "every": 1.0}, "topology", 300, 130.0)
     assert len(s.graphs) == 131

@@ -137,7 +137,8 @@ def _count_unpacks(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 def test_a_faulted_link_decodes_each_message_once(monkeypatch: pytest.MonkeyPatch, key: bytes | None) -> None:
     """With faults on, a message is unpacked once (by the fault layer), and the Inbox validates that
     map: the same verdicts as a message that never met the fault layer."""
-    from runtime.faults import FaultySubscription, parse_network_faults
+    from runtime.faults import FaultySubscription
+    from runtime.fields import parse_network_faults
     from runtime.transport.memory import MemoryBus
 
     bus = MemoryBus()

@@ -21,8 +21,8 @@ from runtime.faults import (
     Partition,
     est_sender,
     measured_vs_configured,
-    parse_network_faults,
 )
+from runtime.fields import parse_network_faults
 from runtime.keys import alive_key, est_key
 from runtime.transport.memory import MemoryBus, MemorySubscription
 

@@ -7,9 +7,8 @@ from pathlib import Path
 import pytest
 
 from runtime import missionfile, rundir
-from runtime.faults import parse_network_faults
+from runtime.fields import parse_network_faults, parse_schedule
 from runtime.runspec import Links, RunSpec, Timing, tick_count
-from runtime.topology import parse_schedule
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

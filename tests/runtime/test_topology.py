@@ -1,7 +1,8 @@
 import pytest
 
 from runtime.errors import MissionError
-from runtime.topology import PRESETS, Graph, parse_schedule, preset_edges
+from runtime.fields import parse_schedule
+from runtime.topology import PRESETS, Graph, preset_edges
 
 
 @pytest.mark.parametrize("name", PRESETS)
