@@ -139,7 +139,7 @@ class FormationScene:
         self.n = int(mission.n_robots)
         self.dims = int(mission.dims)
         self.T = float(mission.sample_time)
-        self.max_age = float(getattr(mission, "max_age", 0.0) or 0.0) or 3 * self.T
+        self.max_age = float(mission.run_spec().links.max_age)
         if estimates is None:
             estimates = "all" if self.n <= 6 else 0
         if estimates == "all":
