@@ -22,7 +22,7 @@ from robots.mission import Mission
 from robots.plants import spec
 from robots.plants.world import World
 from runtime.app import SEES_OTHERS, TRUTH, TickInput, TickOutput
-from runtime.plant import TELEMETRY, Plant
+from runtime.plant import GROUND_SCALE, TELEMETRY, Plant
 
 
 def make_plant(mission: Mission, robot_id: int, resume: Mapping[str, Any] | None = None,
@@ -65,6 +65,7 @@ class FormationRobot:
         self._last_u = np.zeros(mission.dims)
         self._last_applied = np.zeros(mission.dims)
         self._telemetry = TELEMETRY in self.plant.capabilities
+        self._ground_scale = GROUND_SCALE in self.plant.capabilities
         self._k = 0
 
     def reset_estimate(self) -> None:
@@ -128,9 +129,9 @@ class FormationRobot:
                 factor *= f.factor
             elif f.kind == "bias":
                 moved = moved + np.asarray(f.velocity, dtype=float)
-        if hasattr(self.plant, "ground_scale"):
+        if self._ground_scale:
             # The wheels turn as commanded, the ground moves by less (odometry over-estimates).
-            self.plant.ground_scale = factor
+            cast(Any, self.plant).set_ground_scale(factor)
             return moved
         return moved * factor if factor != 1.0 else moved
 

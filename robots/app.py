@@ -11,7 +11,7 @@ import numpy as np
 from robots import mission as mission_mod
 from robots.agent import FormationRobot
 from robots.mission import Mission
-from runtime.app import CheckReport
+from runtime.app import APP_CAPABILITIES, CheckReport
 
 _VEC = {"type": "array", "items": {"type": "number"}}
 _NVEC = {"type": ["array", "null"], "items": {"type": "number"}}
@@ -62,6 +62,7 @@ METRICS = _schema("fleet metrics", {
 
 class FormationApp:
     name = "formation"
+    capabilities = APP_CAPABILITIES  # every optional method: scene, animate, table and the campaign's
 
     def load_mission(self, raw: Mapping[str, Any], source: str) -> Mission:
         return mission_mod.parse(raw, source)

@@ -123,8 +123,38 @@ class CheckReport:
     errors: list[str] = field(default_factory=list)
 
 
+SCENE = "scene"
+"""App capability: ``app.scene(mission, **options)``, a :class:`runtime.view.SceneBuilder` (``--view``, run.mcap)."""
+ANIMATE = "animate"
+"""App capability: ``app.animate(run_dir, out, fps, every) -> (path, frames)`` (``fleet plot --animate``)."""
+TABLE = "table"
+"""App capability: :meth:`TableApp.table` (``fleet table``)."""
+SUMMARY_METRICS = "summary_metrics"
+"""App capability: :meth:`CampaignTableApp.summary_metrics` (the app's columns of a campaign's tables)."""
+PLOT_CAMPAIGN = "plot_campaign"
+COMPARE_RUNS = "compare_runs"
+PARSE_CAMPAIGN_METRICS = "parse_campaign_metrics"
+CAMPAIGN_METRICS = "campaign_metrics"
+"""App capabilities of :class:`CampaignApp` (``fleet campaign``): figures, paired metrics, the campaign's ``metrics:``."""
+APP_CAPABILITIES = frozenset({SCENE, ANIMATE, TABLE, SUMMARY_METRICS, PLOT_CAMPAIGN, COMPARE_RUNS,
+                              PARSE_CAMPAIGN_METRICS, CAMPAIGN_METRICS})
+"""Every optional method an application may declare in ``app.capabilities``."""
+
+
+def capability(app: Any, name: str) -> Any:
+    """The application's optional method ``name`` when it declares it (``app.capabilities``), else None.
+
+    The runtime calls an optional method only through this: an undeclared one is never called
+    (:func:`runtime.check.check_app` reports a method left undeclared)."""
+    if name not in APP_CAPABILITIES:
+        raise ValueError(f"{name!r} is not an application capability (known: {sorted(APP_CAPABILITIES)})")
+    return getattr(app, name) if name in app.capabilities else None
+
+
 class App(Protocol):
     name: str
+    capabilities: frozenset[str]
+    """The optional methods it has (a subset of :data:`APP_CAPABILITIES`); the runtime calls only those."""
 
     def load_mission(self, raw: Mapping[str, Any], source: str) -> MissionLike: ...
 

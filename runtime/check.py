@@ -23,8 +23,10 @@ import numpy as np
 
 from runtime import recorder
 from runtime.app import (
+    APP_CAPABILITIES,
     PROGRAM_CAPABILITIES,
     SEES_OTHERS,
+    SUMMARY_METRICS,
     TRUTH,
     App,
     MissionLike,
@@ -170,6 +172,28 @@ def _check_truth(problems: list[str], where: str, pose: Any, dims: int) -> None:
         problems.append(f"{where}: truth()['heading'] must be a number or None, got {heading!r}")
 
 
+def check_capabilities(app: Any) -> list[str]:
+    """What is wrong with an application's declared optional methods (``app.capabilities``):
+    unknown names, a declared one that is not a method, a method left undeclared (the runtime
+    would never call it), and a ``summary_metrics`` that does not give columns for an empty summary."""
+    caps = getattr(app, "capabilities", None)
+    if not isinstance(caps, frozenset):
+        return [f"app.capabilities must be a frozenset (of {sorted(APP_CAPABILITIES)}), got {caps!r}"]
+    problems = [f"unknown capability {c!r} (known: {sorted(APP_CAPABILITIES)})" for c in sorted(caps - APP_CAPABILITIES)]
+    for c in sorted(APP_CAPABILITIES):
+        method = getattr(app, c, None)
+        if c in caps and not callable(method):
+            problems.append(f"declares capability {c!r} but has no method {c}()")
+        elif c not in caps and callable(method):
+            problems.append(f"has a method {c}() but does not declare it in app.capabilities (it would never be called)")
+    if SUMMARY_METRICS in caps and callable(getattr(app, SUMMARY_METRICS, None)):
+        # A campaign's table has the columns of an empty summary (a failed run) too.
+        cols = _call(problems, "summary_metrics({})", lambda: app.summary_metrics({}))
+        if cols is not None and not (isinstance(cols, Mapping) and all(isinstance(k, str) for k in cols)):
+            problems.append(f"summary_metrics() must return a mapping column name -> value, got {cols!r}")
+    return problems
+
+
 def _topic_known(topic: str, channels: Mapping[str, Any]) -> bool:
     if topic in channels:
         return True
@@ -179,8 +203,9 @@ def _topic_known(topic: str, channels: Mapping[str, Any]) -> bool:
 def check_app(app: App, mission: MissionLike) -> list[str]:
     """What is wrong with ``app`` running ``mission`` (an empty list: it conforms).
 
-    Checks the mission's run spec (:func:`check_spec`), the first and the last robot's
-    programs (:func:`check_program`), that every channel has a JSON Schema, and that
+    Checks the mission's run spec (:func:`check_spec`), the application's declared optional
+    methods (:func:`check_capabilities`), the first and the last robot's programs
+    (:func:`check_program`), that every channel has a JSON Schema, and that
     :meth:`App.observe` turns a tick's records into messages on declared channels only,
     also when a robot did not tick (its record None).
     """
@@ -188,6 +213,7 @@ def check_app(app: App, mission: MissionLike) -> list[str]:
     if problems:
         return problems
     name = f"app {app.name!r}"
+    problems += [f"{name}: {p}" for p in check_capabilities(app)]
     ids = sorted({0, mission.n_robots - 1})
     for i in ids:
         problems += [f"{name}: {p}" for p in check_program(functools.partial(app.robot, mission, i), mission, i)]

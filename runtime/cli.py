@@ -222,15 +222,20 @@ def _say(text: str = "") -> None:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    from runtime.check import check_app
+
     app, mission = missionfile.load(args.mission)
     report = app.check(mission)
+    # What the runtime will ask of the application running this mission, on fresh objects
+    # without a network (runtime.check): a program or app that breaks it fails the run, not the check.
+    errors = [*report.errors, *(f"conformance: {p}" for p in check_app(app, mission))]
     for line in report.lines:
         _say(line)
     for w in report.warnings:
         _say(f"warning: {w}")
-    for e in report.errors:
+    for e in errors:
         _say(f"error: {e}")
-    if report.errors:
+    if errors:
         return EXIT_INVALID
     if report.warnings and args.strict:
         return EXIT_FAIL
@@ -481,7 +486,7 @@ def _plot(app: Any, run: Path, out: Path, field: str) -> list[Path]:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from runtime.app import load_app
+    from runtime.app import ANIMATE, capability, load_app
     from runtime.runs import load_run, recording_complete
 
     run = args.run
@@ -511,7 +516,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     for f in figs:
         _say(str(f))
     if args.animate:
-        make = getattr(app, "animate", None)
+        make = capability(app, ANIMATE)
         if make is None:
             raise FleetError(f"--animate: app {getattr(app, 'name', '?')!r} has no animation")
         path, frames = make(run, out / "fleet", args.fps, args.every)
@@ -558,7 +563,7 @@ def cmd_hash(args: argparse.Namespace) -> int:
 
 
 def cmd_table(args: argparse.Namespace) -> int:
-    from runtime.app import load_app
+    from runtime.app import TABLE, capability, load_app
 
     apps = set()
     for run in args.runs:
@@ -569,7 +574,7 @@ def cmd_table(args: argparse.Namespace) -> int:
     if len(apps) > 1:
         raise FleetError(f"runs: the runs are of different applications ({', '.join(sorted(map(str, apps)))})")
     app = load_app(apps.pop())
-    make = getattr(app, "table", None)
+    make = capability(app, TABLE)
     if make is None:
         raise FleetError(f"app {app.name!r}: has no table of results")
     if args.start is not None and not args.moving:

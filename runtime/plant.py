@@ -16,12 +16,19 @@ import numpy as np
 TELEMETRY = "telemetry"
 """A plant's optional capability: ``plant.telemetry(scan_every=0) -> dict``, its own JSON-able
 telemetry for the robot's record (``scan_every`` > 0: with a scan decimated by that much)."""
+GROUND_SCALE = "set_ground_scale"
+"""A plant's optional capability: ``plant.set_ground_scale(factor)``: until set again, the
+ground moves by ``factor`` of the motion the robot's wheels make (a ``slip`` fault: the wheels
+turn as commanded, so odometry over-estimates). A plant without it is given the command
+scaled by ``factor`` instead."""
+PLANT_CAPABILITIES = frozenset({TELEMETRY, GROUND_SCALE})
+"""Every capability a plant may declare."""
 
 
 class Plant(Protocol):
     dims: int
     capabilities: frozenset[str]
-    """Optional methods the plant has: ``"telemetry"`` (:data:`runtime.app.TELEMETRY`) or none."""
+    """Optional methods the plant has, a subset of :data:`PLANT_CAPABILITIES`; the robot calls only those."""
 
     def measure(self) -> np.ndarray:
         """The robot's measured position (dims,) [m], as its localization reports it."""
@@ -41,20 +48,31 @@ class Plant(Protocol):
 def check_plant(plant: Plant, dt: float = 0.1) -> list[str]:
     """Return what is wrong with a plant (empty list when it conforms).
 
-    Checks shapes and finiteness of measure/truth, that apply accepts a zero and a
-    small command, and that a zero command does not move a simulated plant.
+    Checks the declared capabilities (known, each one a method that works, no capability's
+    method left undeclared), shapes and finiteness of measure/truth, that apply accepts a
+    zero and a small command, and that a zero command does not move a simulated plant.
     """
     problems: list[str] = []
     dims = getattr(plant, "dims", None)
     if dims not in (2, 3):
         return [f"plant.dims must be 2 or 3, got {dims!r}"]
     caps = getattr(plant, "capabilities", None)
-    if not isinstance(caps, frozenset) or not caps <= {TELEMETRY}:
-        problems.append(f"plant.capabilities must be a frozenset of 'telemetry' or nothing, got {caps!r}")
-    elif TELEMETRY in caps:
+    if not isinstance(caps, frozenset) or not caps <= PLANT_CAPABILITIES:
+        problems.append(f"plant.capabilities must be a frozenset of {sorted(PLANT_CAPABILITIES)}, got {caps!r}")
+        caps = frozenset()
+    for c in sorted(PLANT_CAPABILITIES):
+        method = getattr(plant, c, None)
+        if c in caps and not callable(method):
+            problems.append(f"plant declares capability {c!r} but has no method {c}()")
+        elif c not in caps and callable(method):
+            problems.append(f"plant has a method {c}() but does not declare it in plant.capabilities "
+                            "(it would never be called)")
+    if TELEMETRY in caps and callable(getattr(plant, TELEMETRY, None)):
         tel = plant.telemetry()  # type: ignore[attr-defined]
         if not isinstance(tel, dict):
             problems.append(f"plant.telemetry() must return a dict, got {type(tel).__name__}")
+    if GROUND_SCALE in caps and callable(getattr(plant, GROUND_SCALE, None)):
+        plant.set_ground_scale(1.0)  # type: ignore[attr-defined]
     m = np.asarray(plant.measure())
     if m.shape != (dims,) or not np.isfinite(m).all():
         problems.append(f"measure() must return {dims} finite floats, got shape {m.shape}")

@@ -68,7 +68,9 @@ class SceneBuilder(Protocol):
 
 def scene_builder(app: Any, mission: Any, **options: Any) -> SceneBuilder | None:
     """The application's scene builder, or None when it has none."""
-    make = getattr(app, "scene", None)
+    from runtime.app import SCENE, capability
+
+    make = capability(app, SCENE)
     return make(mission, **options) if make is not None else None
 
 

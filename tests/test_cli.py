@@ -137,3 +137,50 @@ def test_check_reports_intervals_that_violate_the_assumptions(tmp_path: Path,
     assert "[5, 8) s: the graph available is not strongly connected (a partition cuts links)" in out
     assert "[10, 12) s: the graph available is not strongly connected (robot [2] not running)" in out
     assert "[0, 5)" not in out
+
+
+class QuietApp:
+    """The formation app with its optional methods left undeclared (``fleet check`` must refuse it)."""
+
+    def __new__(cls) -> object:
+        from robots.app import FormationApp
+
+        app = type("QuietApp", (FormationApp,), {"capabilities": frozenset()})()
+        return app
+
+
+class CrashingApp:
+    """The formation app whose robot 0 crashes on its first tick."""
+
+    def __new__(cls) -> object:
+        from robots.agent import FormationRobot
+        from robots.app import FormationApp
+
+        class Crashing(FormationRobot):
+            def tick(self, inp):  # type: ignore[no-untyped-def]
+                if self.robot_id == 0:
+                    raise RuntimeError("no wheels")
+                return super().tick(inp)
+
+        class App(FormationApp):
+            def robot(self, mission, robot_id, resume=None):  # type: ignore[no-untyped-def]
+                return Crashing(mission, robot_id, resume=resume)
+
+        return App()
+
+
+@pytest.mark.parametrize(("app", "expected"), [
+    ("tests.test_cli:QuietApp", "error: conformance: app 'formation': has a method table() but does not declare it "
+                                "in app.capabilities (it would never be called)"),
+    ("tests.test_cli:CrashingApp", "error: conformance: app 'formation': robot 0: tick(t=0) raised RuntimeError: "
+                                   "no wheels"),
+])
+def test_check_runs_the_conformance_checker_and_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                        app: str, expected: str) -> None:
+    mission = write_mission(tmp_path, {"app": app})
+    assert main(["check", str(mission)]) == 2
+    out = capsys.readouterr().out
+    assert expected in out.splitlines()
+    assert "quick: ok" not in out
+    assert main(["check", str(write_mission(tmp_path))]) == 0  # the same mission, the formation app: it conforms
+    assert "error:" not in capsys.readouterr().out

@@ -67,7 +67,7 @@ from robots.plants import avoidance as av
 from robots.plants import laser as lz
 from robots.plants import localization as loc
 from robots.plants.world import World
-from runtime.plant import TELEMETRY
+from runtime.plant import GROUND_SCALE, TELEMETRY
 
 
 @dataclass(frozen=True)
@@ -179,7 +179,7 @@ class Unicycle:
     """
 
     dims = 2
-    capabilities = frozenset({TELEMETRY})
+    capabilities = frozenset({TELEMETRY, GROUND_SCALE})
 
     def __init__(self, pose: np.ndarray, *, robot_id: int = 0, world: World | None = None,
                  believed_map: Arena | None = None, robot: KheperaIII = KheperaIII(),
@@ -225,7 +225,7 @@ class Unicycle:
         self._est = [self._true[0] + e[0], self._true[1] + e[1], self._true[2] + e[2]]
         self._cov = np.diag(sig ** 2)
         self._slip = 1.0 + odometry.slip * self._rng.standard_normal(2)    # right, left
-        self.ground_scale = 1.0  # < 1 while the wheels slip (the robot faults' slip): ground / wheel distance
+        self._ground_scale = 1.0  # < 1 while the wheels slip (the robot faults' slip): ground / wheel distance
         self._wheels = [0.0, 0.0]                                          # right, left [m/s]
         self._pending = [self._est[0], self._est[1], self._est[2], 0.0, 0.0, 0.0, 0.0]
         self._t = 0.0
@@ -263,6 +263,10 @@ class Unicycle:
     def close(self) -> None:
         pass
 
+    def set_ground_scale(self, factor: float) -> None:
+        """From now on the ground moves by ``factor`` of the wheels' motion (capability ``set_ground_scale``)."""
+        self._ground_scale = float(factor)
+
     def apply(self, command: np.ndarray, dt: float) -> None:
         """Track the velocity command (2,) [m/s] for dt [s] of simulated time."""
         u = np.asarray(command, dtype=float).ravel()
@@ -282,7 +286,7 @@ class Unicycle:
         zz = self._rng.standard_normal(2 * n) if noise > 0.0 else None
         z = zz.tolist() if zz is not None else [0.0] * (2 * n)
         # A slip fault (robot faults, kind slip) scales the ground distance of both wheels.
-        slip_r, slip_l = float(self._slip[0]) * self.ground_scale, float(self._slip[1]) * self.ground_scale
+        slip_r, slip_l = float(self._slip[0]) * self._ground_scale, float(self._slip[1]) * self._ground_scale
         # How far the body can get in this call: a step's ground distance is at most
         # v_max h (scale) plus the random walk's term, and a push out of a wall at most
         # doubles it.

@@ -77,6 +77,13 @@ def _app(camp: Campaign) -> Any:
     return load_app(app_name(camp.base_raw, "base"))
 
 
+def _capability(camp: Campaign, name: str) -> Any:
+    """The campaign's application's optional method ``name``, if it declares it (else None)."""
+    from runtime.app import capability
+
+    return capability(_app(camp), name)
+
+
 def run_campaign(cfg: CampaignConfig) -> CampaignResult:
     """Validate every case, run them, write the tables and figures."""
     from runtime.progress import LazyProgress
@@ -147,13 +154,13 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
     # The app's metrics of every run (contacts, ...), and those the campaign names in metrics:.
     paired_failed = _app_metrics(camp, out_dir, ordered, notes, echo) or paired_failed
     # The application's columns from each summary.json (optional: else only the network's).
-    app_columns = getattr(_app(camp), "summary_metrics", None)
+    app_columns = _capability(camp, "summary_metrics")
     rows, columns = build_rows(camp, ordered, app_columns)
     files = write_tables(camp, out_dir, rows, columns, ref_outcomes)
     figures: list[Path] = []
     figures_failed = False
     try:
-        plot = getattr(_app(camp), "plot_campaign", None)
+        plot = _capability(camp, "plot_campaign")
         if plot is None:
             notes.append("the application draws no campaign figures (no plot_campaign)")
         elif any(r["status"] == "ok" for r in rows):
@@ -171,7 +178,7 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
 def _pair(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], ref_outcomes: Sequence[Outcome],
           refs: References, notes: list[str], echo: TextIO) -> bool:
     """Fill each outcome's ``paired`` metrics; return True if a comparison could not be made."""
-    compare = getattr(_app(camp), "compare_runs", None)
+    compare = _capability(camp, "compare_runs")
     if compare is None:
         notes.append("the application computes no paired metrics (no compare_runs): references not compared")
         return True
@@ -204,7 +211,7 @@ def _pair(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], ref_outcome
 def _app_metrics(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], notes: list[str],
                  echo: TextIO) -> bool:
     """Fill each ok outcome's ``metrics``; return True if one could not be computed."""
-    compute: Callable[..., Any] = getattr(_app(camp), "campaign_metrics", lambda _d, _s: {})
+    compute: Callable[..., Any] = _capability(camp, "campaign_metrics") or (lambda _d, _s: {})
     bad = False
     for o in ordered:
         if not o.ok:

@@ -193,9 +193,9 @@ def _metrics(sec: schema.Section, base_raw: Mapping[str, Any]) -> tuple[str | tu
     if not rest:
         sec.done()
         return links, None
-    from runtime.app import load_app
+    from runtime.app import PARSE_CAMPAIGN_METRICS, capability, load_app
 
-    parse = getattr(load_app(app_name(base_raw, "base")), "parse_campaign_metrics", None)
+    parse = capability(load_app(app_name(base_raw, "base")), PARSE_CAMPAIGN_METRICS)
     if parse is None:
         raise MissionError(sec.path_of(str(rest[0])), "the application computes no campaign metrics "
                                                       "(known here: links)")

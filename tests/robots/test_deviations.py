@@ -59,7 +59,7 @@ def test_unicycle_slip_moves_less_than_its_odometry_says() -> None:
                         odometry=OdometryNoise(noise=0.0, slip=0.0), initial_sigma=(0.0, 0.0, 0.0),
                         avoidance=None)
     full, slipping = robot(), robot()
-    slipping.ground_scale = 0.5
+    slipping.set_ground_scale(0.5)
     for _ in range(20):
         full.apply(np.array([0.1, 0.0]), T)
         slipping.apply(np.array([0.1, 0.0]), T)

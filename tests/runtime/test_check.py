@@ -111,3 +111,83 @@ def test_a_mission_without_a_run_spec_is_rejected(quick):
 
     assert check_spec(NoSpec()) == ["mission.run_spec() must return a runtime.runspec.RunSpec, got dict"]
     assert check_spec(m) == []
+
+
+class Point:
+    """A conforming plant without capabilities: a point that moves as commanded."""
+
+    dims = 2
+    capabilities: frozenset[str] = frozenset()
+
+    def __init__(self) -> None:
+        self.x = np.zeros(2)
+
+    def measure(self) -> np.ndarray:
+        return self.x.copy()
+
+    def apply(self, command: np.ndarray, dt: float) -> None:
+        self.x = self.x + np.asarray(command, dtype=float) * dt
+
+    def truth(self) -> dict[str, Any]:
+        return {"position": self.x.copy(), "heading": None}
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_plant_declares_its_capabilities():
+    from runtime.plant import GROUND_SCALE, check_plant
+
+    class Slipping(Point):
+        capabilities = frozenset({GROUND_SCALE})
+
+        def set_ground_scale(self, factor: float) -> None:
+            self.scale = factor
+
+    class Undeclared(Point):  # the robot would never call it: its slips would be lost
+        def set_ground_scale(self, factor: float) -> None:
+            pass
+
+    class Missing(Point):
+        capabilities = frozenset({GROUND_SCALE, "teleport"})
+
+    assert check_plant(Point()) == []
+    assert check_plant(Slipping()) == []
+    assert check_plant(Undeclared()) == ["plant has a method set_ground_scale() but does not declare it in "
+                                         "plant.capabilities (it would never be called)"]
+    assert "plant.capabilities must be a frozenset of ['set_ground_scale', 'telemetry']" in check_plant(Missing())[0]
+    Missing.capabilities = frozenset({GROUND_SCALE})
+    assert check_plant(Missing()) == ["plant declares capability 'set_ground_scale' but has no method "
+                                      "set_ground_scale()"]
+
+
+def test_an_app_declares_its_optional_methods(quick):
+    from runtime.app import APP_CAPABILITIES, capability
+    from runtime.check import check_capabilities
+
+    app, m = quick
+    assert app.capabilities == APP_CAPABILITIES
+    assert check_capabilities(app) == []
+
+    class Quiet(type(app)):  # has every method, declares none: the runtime would call none of them
+        capabilities = frozenset()
+
+    quiet = Quiet()
+    assert capability(quiet, "summary_metrics") is None
+    assert capability(app, "summary_metrics") is not None
+    got = check_capabilities(quiet)
+    assert len(got) == len(APP_CAPABILITIES)
+    assert ("has a method summary_metrics() but does not declare it in app.capabilities (it would never be "
+            "called)") in got
+
+    class Broken(type(app)):
+        capabilities = frozenset({"summary_metrics", "teleport"})
+        summary_metrics = None
+
+    got = check_capabilities(Broken())
+    assert "unknown capability 'teleport'" in got[0]
+    assert "declares capability 'summary_metrics' but has no method summary_metrics()" in got
+    assert "has a method plot_campaign() but does not declare it in app.capabilities (it would never be called)" in got
+    assert any("app 'formation': declares capability 'summary_metrics'" in p for p in check_app(Broken(), m))
+    with pytest.raises(ValueError, match="not an application capability"):
+        capability(app, "teleport")

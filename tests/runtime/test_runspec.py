@@ -57,13 +57,15 @@ def test_the_runtime_reads_its_sections_without_the_app():
     spec = from_sections(topology=None, network=None, faults=None, **base)
     assert [g.name for g in spec.topology.graphs] == ["ring"]
     assert spec.links == Links(max_age=pytest.approx(0.6))  # 3 sample times
-    assert not spec.network_faults.enabled and not spec.robot_faults.enabled
+    assert not spec.network_faults.enabled
+    assert not spec.robot_faults.enabled
     spec = from_sections(topology=[{"preset": "complete"}, {"at": 5, "edges": [[0, 1], [1, 0]]}],
                          network={"max_age": 1.0, "link_timeout": 2, "loss": 0.2,
                                   "links": [{"edges": [[1, 0]], "burst": {"p_gb": 0.1, "p_bg": 0.5}}]},
                          faults=[{"kind": "bias", "robot": 3, "at": 1, "duration": 2, "velocity": [0.1, 0]}],
                          **base)
-    assert spec.topology.times == (0.0, 5.0) and spec.topology.graph_at(6).edges == {(0, 1), (1, 0)}
+    assert spec.topology.times == (0.0, 5.0)
+    assert spec.topology.graph_at(6).edges == {(0, 1), (1, 0)}
     assert (spec.links.max_age, spec.links.link_timeout) == (1.0, 2.0)
     assert spec.network_faults.model_at(1, 0, 0.0).burst.p_bg == 0.5
     assert spec.network_faults.model_at(1, 0, 0.0).loss == 0.2  # inherited from the fleet-wide default
