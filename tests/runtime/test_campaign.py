@@ -479,7 +479,8 @@ def test_small_campaign_writes_runs_tables_and_figures(tmp_path: Path, fleet: An
 def test_failed_and_crashed_cases_are_recorded_and_the_others_run(
         tmp_path: Path, fleet: Any, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.delattr(FormationApp, "plot_campaign", raising=False)
+    monkeypatch.delattr(FormationApp, "plot_campaign", raising=False)  # an app that draws no campaign figures
+    monkeypatch.setattr(FormationApp, "capabilities", FormationApp.capabilities - {"plot_campaign"})
     path = write_campaign(tmp_path, {
         "name": "faulty",
         "set": {"app": f"{__name__}:FailingApp"},
