@@ -193,7 +193,7 @@ class App(Protocol):
 
 
 class CampaignApp(Protocol):
-    """Optional methods ``fleet campaign`` uses when an application has them."""
+    """Optional methods ``fleet campaign`` uses when an application declares them (``app.capabilities``)."""
 
     def plot_campaign(self, rows: list[dict[str, Any]], out_dir: Path, sweep: str | None) -> list[Path]:
         """Figures of a campaign from its result rows (see ``runtime.campaign.build_rows``)."""
@@ -219,7 +219,7 @@ class CampaignApp(Protocol):
 
 
 class CampaignTableApp(Protocol):
-    """Optional method: the application's columns of every campaign table."""
+    """Optional method (declared as :data:`SUMMARY_METRICS`): the application's columns of every campaign table."""
 
     def summary_metrics(self, summary: Mapping[str, Any]) -> dict[str, Any]:
         """Metric name -> number or None from one run's summary.json; the runtime adds its
@@ -228,7 +228,7 @@ class CampaignTableApp(Protocol):
 
 
 class TableApp(Protocol):
-    """Optional method ``fleet table`` uses when an application has it."""
+    """Optional method ``fleet table`` uses when an application declares it (:data:`TABLE`)."""
 
     def table(self, run_dirs: Sequence[Path], moving: bool = False, start: float | None = None) -> str:
         """A markdown table of the runs' results (``moving``: while the reference moves, from

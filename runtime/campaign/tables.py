@@ -78,7 +78,7 @@ def summary_metrics(summary: Mapping[str, Any], links: str | Sequence[str] = LIN
                     app_metrics: AppMetrics | None = None) -> dict[str, Any]:
     """The table's numbers from one run's summary.json.
 
-    First the application's (``app_metrics``, its ``summary_metrics``: nothing when it has
+    First the application's (``app_metrics``, its declared ``summary_metrics``: nothing when it has
     none), then the runtime's: the fault injector's ``network`` counters (0 / None if
     absent) and the loss on the campaign's links (:func:`link_loss`): ``net.links`` (their
     names), ``net.links_loss`` (measured) and ``net.links_configured_loss``.
