@@ -148,7 +148,11 @@ def capability(app: Any, name: str) -> Any:
     (:func:`runtime.check.check_app` reports a method left undeclared)."""
     if name not in APP_CAPABILITIES:
         raise ValueError(f"{name!r} is not an application capability (known: {sorted(APP_CAPABILITIES)})")
-    return getattr(app, name) if name in app.capabilities else None
+    caps = getattr(app, "capabilities", None)  # the declaration itself: a clear error, not a traceback
+    if not isinstance(caps, frozenset):
+        raise AppError(f"app {getattr(app, 'name', '?')!r}: app.capabilities must be a frozenset of the optional "
+                       f"methods it has (of {sorted(APP_CAPABILITIES)}), got {caps!r}")
+    return getattr(app, name) if name in caps else None
 
 
 class App(Protocol):

@@ -191,3 +191,13 @@ def test_an_app_declares_its_optional_methods(quick):
     assert any("app 'formation': declares capability 'summary_metrics'" in p for p in check_app(Broken(), m))
     with pytest.raises(ValueError, match="not an application capability"):
         capability(app, "teleport")
+
+    class Undeclaring(type(app)):  # no declaration at all: one clear error where the runtime asks
+        capabilities = None
+
+    from runtime.errors import AppError
+
+    with pytest.raises(AppError, match="app.capabilities must be a frozenset"):
+        capability(Undeclaring(), "table")
+    assert check_capabilities(Undeclaring()) == [f"app.capabilities must be a frozenset (of "
+                                                 f"{sorted(APP_CAPABILITIES)}), got None"]
