@@ -123,8 +123,42 @@ class CheckReport:
     errors: list[str] = field(default_factory=list)
 
 
+SCENE = "scene"
+"""App capability: ``app.scene(mission, **options)``, a :class:`runtime.view.SceneBuilder` (``--view``, run.mcap)."""
+ANIMATE = "animate"
+"""App capability: ``app.animate(run_dir, out, fps, every) -> (path, frames)`` (``fleet plot --animate``)."""
+TABLE = "table"
+"""App capability: :meth:`TableApp.table` (``fleet table``)."""
+SUMMARY_METRICS = "summary_metrics"
+"""App capability: :meth:`CampaignTableApp.summary_metrics` (the app's columns of a campaign's tables)."""
+PLOT_CAMPAIGN = "plot_campaign"
+COMPARE_RUNS = "compare_runs"
+PARSE_CAMPAIGN_METRICS = "parse_campaign_metrics"
+CAMPAIGN_METRICS = "campaign_metrics"
+"""App capabilities of :class:`CampaignApp` (``fleet campaign``): figures, paired metrics, the campaign's ``metrics:``."""
+APP_CAPABILITIES = frozenset({SCENE, ANIMATE, TABLE, SUMMARY_METRICS, PLOT_CAMPAIGN, COMPARE_RUNS,
+                              PARSE_CAMPAIGN_METRICS, CAMPAIGN_METRICS})
+"""Every optional method an application may declare in ``app.capabilities``."""
+
+
+def capability(app: Any, name: str) -> Any:
+    """The application's optional method ``name`` when it declares it (``app.capabilities``), else None.
+
+    The runtime calls an optional method only through this: an undeclared one is never called
+    (:func:`runtime.check.check_app` reports a method left undeclared)."""
+    if name not in APP_CAPABILITIES:
+        raise ValueError(f"{name!r} is not an application capability (known: {sorted(APP_CAPABILITIES)})")
+    caps = getattr(app, "capabilities", None)  # the declaration itself: a clear error, not a traceback
+    if not isinstance(caps, frozenset):
+        raise AppError(f"app {getattr(app, 'name', '?')!r}: app.capabilities must be a frozenset of the optional "
+                       f"methods it has (of {sorted(APP_CAPABILITIES)}), got {caps!r}")
+    return getattr(app, name) if name in caps else None
+
+
 class App(Protocol):
     name: str
+    capabilities: frozenset[str]
+    """The optional methods it has (a subset of :data:`APP_CAPABILITIES`); the runtime calls only those."""
 
     def load_mission(self, raw: Mapping[str, Any], source: str) -> MissionLike: ...
 
@@ -163,7 +197,7 @@ class App(Protocol):
 
 
 class CampaignApp(Protocol):
-    """Optional methods ``fleet campaign`` uses when an application has them."""
+    """Optional methods ``fleet campaign`` uses when an application declares them (``app.capabilities``)."""
 
     def plot_campaign(self, rows: list[dict[str, Any]], out_dir: Path, sweep: str | None) -> list[Path]:
         """Figures of a campaign from its result rows (see ``runtime.campaign.build_rows``)."""
@@ -189,7 +223,7 @@ class CampaignApp(Protocol):
 
 
 class CampaignTableApp(Protocol):
-    """Optional method: the application's columns of every campaign table."""
+    """Optional method (declared as :data:`SUMMARY_METRICS`): the application's columns of every campaign table."""
 
     def summary_metrics(self, summary: Mapping[str, Any]) -> dict[str, Any]:
         """Metric name -> number or None from one run's summary.json; the runtime adds its
@@ -198,7 +232,7 @@ class CampaignTableApp(Protocol):
 
 
 class TableApp(Protocol):
-    """Optional method ``fleet table`` uses when an application has it."""
+    """Optional method ``fleet table`` uses when an application declares it (:data:`TABLE`)."""
 
     def table(self, run_dirs: Sequence[Path], moving: bool = False, start: float | None = None) -> str:
         """A markdown table of the runs' results (``moving``: while the reference moves, from
