@@ -179,31 +179,54 @@ def _version_and_fleet(m: dict[str, Any], fleet: str) -> None:
 
 def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...],
            key: bytes | None = None) -> Envelope:
-    """Decode and validate one envelope (first its HMAC tag, with a fleet ``key``). Raises :class:`Reject`."""
+    """Decode and validate one envelope (first its HMAC tag, with a fleet ``key``). Raises :class:`Reject`.
+
+    The checks, in this order: the tag; the map; ``v``, ``fleet``; ``src`` (an integer, then in
+    range); ``inc``, ``seq``, ``run``, ``k`` integers, ``run`` and ``k`` >= 0; ``t`` and ``sent``
+    finite numbers; ``shape`` and ``data``; the shape and size; finite values. Written flat (no
+    helper per field): every robot decodes every in-neighbour's estimate every tick.
+    """
     m = _body(payload, key)
-    _version_and_fleet(m, fleet)
-    src = _int(m, "src")
+    get = m.get
+    v = get("v")
+    if type(v) is not int or v != PROTOCOL_VERSION:
+        raise Reject("version", f"version {v!r}")
+    if get("fleet") != fleet:
+        raise Reject("fleet", f"fleet {get('fleet')!r}")
+    src = get("src")
+    if type(src) is not int:  # msgpack gives int or bool: bool is no integer here
+        raise Reject("malformed", "src is not an integer")
     if not 0 <= src < n_senders:
         raise Reject("sender", f"sender {src}")
-    inc, seq, run, k = _int(m, "inc"), _int(m, "seq"), _int(m, "run"), _int(m, "k")
+    inc, seq, run, k = get("inc"), get("seq"), get("run"), get("k")
+    if type(inc) is not int or type(seq) is not int or type(run) is not int or type(k) is not int:
+        for name in ("inc", "seq", "run", "k"):
+            _int(m, name)  # raises for the first that is not
     if run < 0 or k < 0:
         raise Reject("malformed", "run or k is negative")
-    t: Any = m.get("t")
-    sent: Any = m.get("sent")
-    for name, v in (("t", t), ("sent", sent)):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise Reject("malformed", f"{name} is not a finite number")
-    got_shape = m.get("shape")
-    data = m.get("data")
-    if not isinstance(data, bytes) or not isinstance(got_shape, list):
-        raise Reject("malformed", "missing shape or data")
-    if tuple(got_shape) != tuple(shape) or len(data) != 8 * math.prod(shape):
+    t: Any = get("t")
+    sent: Any = get("sent")
+    if type(t) is not float or type(sent) is not float or not (_isfinite(t) and _isfinite(sent)):
+        for name, x in (("t", t), ("sent", sent)):
+            if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+                raise Reject("malformed", f"{name} is not a finite number")
+    got_shape = get("shape")
+    data = get("data")
+    if type(data) is not bytes or type(got_shape) is not list:
+        if not isinstance(data, bytes) or not isinstance(got_shape, list):
+            raise Reject("malformed", "missing shape or data")
+    if len(data) != 8 * math.prod(shape) or tuple(got_shape) != tuple(shape):
         raise Reject("shape", f"shape {got_shape} with {len(data)} bytes, expected {list(shape)}")
     arr = np.frombuffer(data, dtype=_F64LE).reshape(shape)
     if not np.isfinite(arr).all():
         raise Reject("nonfinite", f"from robot {src}")
-    return Envelope(fleet, src, inc, seq, float(t), arr.astype(np.float64, copy=False),
+    return Envelope(fleet, src, inc, seq, float(t), arr if _NATIVE_F64 else arr.astype(np.float64),
                     float(sent), k, run)
+
+
+_isfinite = math.isfinite
+_NATIVE_F64 = _F64LE == np.dtype(np.float64)
+"""float64 is little-endian here: the received array is used as it is (no copy)."""
 
 
 # -- control messages -------------------------------------------------------------------------

@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -47,6 +48,24 @@ __all__ = ["Recorder", "RecordingError", "infer_schema", "to_jsonable"]
 _PROFILE = ""
 _LIBRARY = "fleet-formation runtime.recorder"
 _BUFFER_BYTES = 1 << 16
+_MESSAGE = struct.Struct("<BQHIQQ")
+"""An MCAP Message record's opcode (0x05), length, channel id, sequence, log and publish time;
+its data follows (the MCAP specification, "Message")."""
+_MESSAGE_OPCODE = 0x05
+_MESSAGE_FIELDS = _MESSAGE.size - 9  # the record's length counts the fields after opcode and length
+
+
+def _writer_state(writer: Writer) -> tuple[Any, Any] | None:
+    """The statistics ``writer`` keeps for the summary and the builder of the records it has not
+    written yet (a channel just registered), if this mcap version has them where
+    :meth:`Recorder.write_encoded` expects them; else None (every message goes through the writer)."""
+    stats = getattr(writer, "_Writer__statistics", None)
+    pending = getattr(writer, "_Writer__record_builder", None)
+    needed = ("message_count", "message_start_time", "message_end_time", "channel_message_counts")
+    if stats is None or not all(hasattr(stats, a) for a in needed) or \
+            not (hasattr(pending, "count") and hasattr(pending, "end")):
+        return None
+    return stats, pending
 
 
 class RecordingError(FleetError):
@@ -225,6 +244,10 @@ class Recorder:
             index_types=IndexType.METADATA | IndexType.ATTACHMENT,
             enable_data_crcs=False,
         )
+        # A message is one struct-packed header and its data, written here; the writer's own
+        # add_message builds the same bytes in a dozen Python calls (every robot records every tick).
+        # Unchunked and without data CRCs, all the writer keeps of a message is its statistics.
+        self._direct = _writer_state(self._writer)
         try:
             self._writer.start(profile=_PROFILE, library=_LIBRARY)
         except OSError as exc:
@@ -322,13 +345,22 @@ class Recorder:
                 self.dropped += 1
                 return
             try:
-                self._writer.add_message(
-                    channel_id=channel_id,
-                    log_time=stamp,
-                    data=data,
-                    publish_time=stamp,
-                    sequence=self._count & 0xFFFFFFFF,
-                )
+                if self._direct is None:
+                    self._writer.add_message(channel_id=channel_id, log_time=stamp, data=data, publish_time=stamp,
+                                             sequence=self._count & 0xFFFFFFFF)
+                else:  # what Writer.add_message does, unchunked and without data CRCs
+                    st, pending = self._direct
+                    if pending.count:
+                        self._file.write(pending.end())  # the records the writer holds back go first
+                    if st.message_count == 0 or stamp < st.message_start_time:
+                        st.message_start_time = stamp
+                    if stamp > st.message_end_time:
+                        st.message_end_time = stamp
+                    st.channel_message_counts[channel_id] += 1
+                    st.message_count += 1
+                    self._file.write(_MESSAGE.pack(_MESSAGE_OPCODE, _MESSAGE_FIELDS + len(data), channel_id,
+                                                   self._count & 0xFFFFFFFF, stamp, stamp))
+                    self._file.write(data)
             except OSError as exc:
                 self._count += 1
                 self._fail(exc)

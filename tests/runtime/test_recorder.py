@@ -318,6 +318,31 @@ def test_file_cut_anywhere_reads_every_complete_message(tmp_path: Path) -> None:
     assert not load_run(full).truncated
 
 
+def _write_mixed(path: Path, direct: bool) -> None:
+    """Messages on two channels, out of time order, a channel and metadata added midway."""
+    with Recorder(path, {"/a": {"type": "object"}}) as rec:
+        if not direct:
+            rec._direct = None  # every message through mcap's Writer.add_message
+        for k in (3, 1, 2, 7):
+            rec.write("/a", k * DT, {"k": k, "x": np.array([k, -k], dtype=float)})
+        rec.ensure_channel("/b", {"title": "b", "type": "object"})
+        rec.add_metadata("m", {"a": "1"})
+        for k in (5, 0, 9):
+            rec.write_encoded("/b", k * DT, b'{"k":%d}' % k)
+
+
+def test_messages_written_directly_are_the_bytes_mcap_writes_itself(tmp_path: Path) -> None:
+    _write_mixed(tmp_path / "direct.mcap", direct=True)
+    _write_mixed(tmp_path / "writer.mcap", direct=False)
+    assert (tmp_path / "direct.mcap").read_bytes() == (tmp_path / "writer.mcap").read_bytes()
+    with open(tmp_path / "direct.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    stats = summary.statistics
+    assert (stats.message_count, stats.message_start_time, stats.message_end_time) == (7, 0, round(9 * DT * 1e9))
+    assert dict(stats.channel_message_counts) == {1: 4, 2: 3}
+
+
 def test_not_an_mcap_file_is_an_error(tmp_path: Path) -> None:
     bad = tmp_path / "run.mcap"
     bad.write_bytes(b"this is not an mcap file at all")
