@@ -337,7 +337,8 @@ def test_messages_written_directly_are_the_bytes_mcap_writes_itself(tmp_path: Pa
     assert (tmp_path / "direct.mcap").read_bytes() == (tmp_path / "writer.mcap").read_bytes()
     with open(tmp_path / "direct.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
-    assert summary is not None and summary.statistics is not None
+    assert summary is not None
+    assert summary.statistics is not None
     stats = summary.statistics
     assert (stats.message_count, stats.message_start_time, stats.message_end_time) == (7, 0, round(9 * DT * 1e9))
     assert dict(stats.channel_message_counts) == {1: 4, 2: 3}
