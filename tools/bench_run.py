@@ -10,7 +10,8 @@ Printed as a Markdown table:
 - deadline misses (ticks run more than one period late)
 - delivery ratio (min over links) and ticks where an in-neighbour estimate was missing
 - CPU per robot tick [ms]: utime + stime of every robot process (all of its threads, Python's
-  and Zenoh's; /proc/<pid>/stat), from the mission's start to its end, over the ticks run; the
+  and Zenoh's; /proc/<pid>/stat), from the mission's start to its end, over the ticks run, and in
+  parentheses that of the main thread alone (Python's; /proc/<pid>/task/<pid>/stat); the
   hub's and the launcher's CPU over the same window, apart; and the whole machine's busy share
   then (/proc/stat), with the load average at the start
 - with ``--baseline``: the same for N bare zenoh-python clients (tools/bench_bare.py) doing
@@ -56,16 +57,23 @@ def mission(n: int, duration: float, topology: str) -> dict:
     }
 
 
-def proc_sample(pid: int) -> tuple[float, float] | None:
-    """(cpu seconds of every thread, rss MB) of a process, or None if it is gone."""
+def _cpu_s(stat_path: str) -> float:
+    with open(stat_path) as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK
+
+
+def proc_sample(pid: int) -> tuple[float, float, float] | None:
+    """(cpu seconds of every thread, rss MB, cpu seconds of the main thread: Python's) of a
+    process, or None if it is gone."""
     try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
+        cpu = _cpu_s(f"/proc/{pid}/stat")
+        main = _cpu_s(f"/proc/{pid}/task/{pid}/stat")
         with open(f"/proc/{pid}/statm") as f:
             rss_pages = int(f.read().split()[1])
     except (OSError, IndexError, ValueError):
         return None
-    return (int(fields[11]) + int(fields[12])) / CLK, rss_pages * PAGE / 2**20
+    return cpu, rss_pages * PAGE / 2**20, main
 
 
 def machine_busy() -> tuple[float, float]:
@@ -76,10 +84,10 @@ def machine_busy() -> tuple[float, float]:
 
 
 class Sampler:
-    """Every process's (time, cpu s, rss MB) series, sampled every ``every`` [s]."""
+    """Every process's (time, cpu s, rss MB, main thread's cpu s) series, sampled every ``every`` [s]."""
 
     def __init__(self) -> None:
-        self.series: dict[int, list[tuple[float, float, float]]] = {}
+        self.series: dict[int, list[tuple[float, float, float, float]]] = {}
         self.machine: list[tuple[float, float, float]] = []
 
     def sample(self, pids: list[int]) -> None:
@@ -90,15 +98,17 @@ class Sampler:
                 self.series.setdefault(pid, []).append((now, *got))
         self.machine.append((now, *machine_busy()))
 
-    def cpu(self, pid: int, t_a: float, t_b: float) -> float | None:
-        """CPU seconds of ``pid`` between its last sample at or before ``t_a`` (or its first) and its
-        last sample at or before ``t_b``: a process that exited at the end counts to its last sample."""
+    def cpu(self, pid: int, t_a: float, t_b: float, main: bool = False) -> float | None:
+        """CPU seconds of ``pid`` (``main``: of its main thread) between its last sample at or before
+        ``t_a`` (or its first) and its last sample at or before ``t_b``: a process that exited at the
+        end counts to its last sample."""
         ser = self.series.get(pid)
         if not ser:
             return None
         before = [x for x in ser if x[0] <= t_a] or ser[:1]
         upto = [x for x in ser if x[0] <= t_b] or ser[:1]
-        return upto[-1][1] - before[-1][1]
+        i = 3 if main else 1
+        return upto[-1][i] - before[-1][i]
 
     def rss_max(self, pid: int) -> float:
         return max((x[2] for x in self.series.get(pid, [])), default=float("nan"))
@@ -150,6 +160,7 @@ def run_one(n: int, speed: float, duration: float, topology: str, workdir: Path,
     robots_data = summary.get("robots", {})
     ticks = sum(r.get("ticks", 0) for r in robots_data.values())
     cpu_robots = [c for pid in robots.values() if (c := sampler.cpu(pid, t0, t_end + 1.0)) is not None]
+    main_robots = [c for pid in robots.values() if (c := sampler.cpu(pid, t0, t_end + 1.0, main=True)) is not None]
     fl = summary.get("fleet", {})
     lat = fl.get("lateness_ms") or {}
     missing = [r.get("ticks_with_missing_neighbour") for r in robots_data.values()]
@@ -167,6 +178,7 @@ def run_one(n: int, speed: float, duration: float, topology: str, workdir: Path,
         "fresh_ratio": fresh / (ticks - len(robots_data))
         if fresh is not None and ticks > len(robots_data) else None,
         "cpu_ms_per_tick": 1e3 * sum(cpu_robots) / ticks if ticks and cpu_robots else None,
+        "cpu_main_ms_per_tick": 1e3 * sum(main_robots) / ticks if ticks and main_robots else None,
         "cpu_robots_measured": len(cpu_robots),
         "cpu_hub_pct": 100 * (sampler.cpu(hub_pid, t0, t_end) or 0) / (duration / speed) if hub_pid else None,
         "cpu_launcher_pct": 100 * (sampler.cpu(proc.pid, t0, t_end) or 0) / (duration / speed),
@@ -218,8 +230,12 @@ def run_bare(n: int, speed: float, duration: float, workdir: Path, stagger: floa
         hub_pid = hub.pid
         hub.close()
     t_end = t0 + ticks * period
-    cpu = [c for p in pids if (c := sampler.cpu(p, t0, t_end + 1.0)) is not None]
+    # To each client's last sample: a client that fell behind its schedule (a loaded machine) runs
+    # its remaining ticks late, after t_end (a robot would hold them instead, at little cost).
+    cpu = [c for p in pids if (c := sampler.cpu(p, t0, float("inf"))) is not None]
+    main = [c for p in pids if (c := sampler.cpu(p, t0, float("inf"), main=True)) is not None]
     return {"n": n, "speed": speed, "cpu_ms_per_tick": 1e3 * sum(cpu) / (ticks * n) if cpu else None,
+            "cpu_main_ms_per_tick": 1e3 * sum(main) / (ticks * n) if main else None,
             "cpu_hub_pct": 100 * (sampler.cpu(hub_pid or 0, t0, t_end) or 0) / (ticks * period),
             "machine_busy_pct": sampler.busy(t0, t_end), "rss": sum(sampler.rss_max(p) for p in pids) / n}
 
@@ -259,7 +275,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     extra = ["--alive-timeout", f"{args.alive_timeout:g}"] if args.alive_timeout else []
     rows = []
     print("| N | speed | period | lateness p50 / p99 / max ms | misses | delivery min | usable min | fresh ratio "
-          "| CPU ms per robot tick | bare client ms per tick | hub % core | launcher % core | machine busy % "
+          "| CPU ms per robot tick (main thread) | bare client ms per tick (main thread) | hub % core | launcher % core | machine busy % "
           "| load at launch | RSS per robot MB | launcher / hub RSS MB | launch to start s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as d:
@@ -280,13 +296,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                             r["bare"] = run_bare(n, speed, args.duration, Path(d), stagger,
                                                  payload_bytes(n, args.duration, args.topology, Path(d)))
                         rows.append(r)
-                        bare = (r.get("bare") or {}).get("cpu_ms_per_tick")
+                        b = r.get("bare") or {}
+                        bare = f"{fmt(b.get('cpu_ms_per_tick'), '.3f')} ({fmt(b.get('cpu_main_ms_per_tick'), '.3f')})"
                         tag = "" if rt == "fleet" else f" ({rt[:14]})"
                         print(f"| {n}{tag} | {speed:g}x | {300 / speed:.0f} ms | {fmt(r['p50'], '.2f')} / "
                               f"{fmt(r['p99'], '.2f')} / {fmt(r['max'], '.1f')} | {r['misses']} | "
                               f"{fmt(r['delivery_min'], '.4f')} | {fmt(r['usable_min'], '.4f')} | "
-                              f"{fmt(r['fresh_ratio'], '.4f')} | {fmt(r['cpu_ms_per_tick'], '.3f')} | "
-                              f"{fmt(bare, '.3f')} | {fmt(r['cpu_hub_pct'], '.1f')} | "
+                              f"{fmt(r['fresh_ratio'], '.4f')} | {fmt(r['cpu_ms_per_tick'], '.3f')} "
+                              f"({fmt(r['cpu_main_ms_per_tick'], '.3f')}) | {bare} | {fmt(r['cpu_hub_pct'], '.1f')} | "
                               f"{fmt(r['cpu_launcher_pct'], '.1f')} | {fmt(r['machine_busy_pct'], '.0f')} | "
                               f"{r['load_at_launch']:.1f} | {r['rss_robot']:.0f} | "
                               f"{r['rss_launcher']:.0f} / {r['rss_hub']:.0f} | {fmt(r['launch_to_start'], '.1f')} |",
