@@ -193,12 +193,15 @@ def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...]
         raise Reject("version", f"version {v!r}")
     if get("fleet") != fleet:
         raise Reject("fleet", f"fleet {get('fleet')!r}")
-    src = get("src")
+    src: Any = get("src")
     if type(src) is not int:  # msgpack gives int or bool: bool is no integer here
         raise Reject("malformed", "src is not an integer")
     if not 0 <= src < n_senders:
         raise Reject("sender", f"sender {src}")
-    inc, seq, run, k = get("inc"), get("seq"), get("run"), get("k")
+    inc: Any = get("inc")
+    seq: Any = get("seq")
+    run: Any = get("run")
+    k: Any = get("k")
     if type(inc) is not int or type(seq) is not int or type(run) is not int or type(k) is not int:
         for name in ("inc", "seq", "run", "k"):
             _int(m, name)  # raises for the first that is not
@@ -210,8 +213,8 @@ def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...]
         for name, x in (("t", t), ("sent", sent)):
             if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
                 raise Reject("malformed", f"{name} is not a finite number")
-    got_shape = get("shape")
-    data = get("data")
+    got_shape: Any = get("shape")
+    data: Any = get("data")
     if type(data) is not bytes or type(got_shape) is not list:
         if not isinstance(data, bytes) or not isinstance(got_shape, list):
             raise Reject("malformed", "missing shape or data")
