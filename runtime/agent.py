@@ -186,12 +186,13 @@ class LatenessHistogram:
     BINS = 20_000
 
     def __init__(self) -> None:
-        self.counts = np.zeros(self.BINS + 1, dtype=np.int64)
+        self.counts = [0] * (self.BINS + 1)  # a list: one add a tick, no numpy call in it
         self.n = 0
         self.max = 0.0
 
     def add(self, late: float) -> None:
-        self.counts[min(self.BINS, max(0, int(late / self.BIN_S)))] += 1
+        b = min(self.BINS, max(0, int(late / self.BIN_S)))
+        self.counts[b] += 1
         self.n += 1
         self.max = max(self.max, late)
 

@@ -220,9 +220,9 @@ def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...]
             raise Reject("malformed", "missing shape or data")
     if len(data) != 8 * math.prod(shape) or tuple(got_shape) != tuple(shape):
         raise Reject("shape", f"shape {got_shape} with {len(data)} bytes, expected {list(shape)}")
-    arr = np.frombuffer(data, dtype=_F64LE).reshape(shape)
-    if not np.isfinite(arr).all():
+    if not all_finite_f64le(data):
         raise Reject("nonfinite", f"from robot {src}")
+    arr = np.ndarray(shape, _F64LE, data)  # read-only, over the payload's bytes
     return Envelope(fleet, src, inc, seq, float(t), arr if _NATIVE_F64 else arr.astype(np.float64),
                     float(sent), k, run)
 
@@ -230,6 +230,21 @@ def decode(payload: bytes, *, fleet: str, n_senders: int, shape: tuple[int, ...]
 _isfinite = math.isfinite
 _NATIVE_F64 = _F64LE == np.dtype(np.float64)
 """float64 is little-endian here: the received array is used as it is (no copy)."""
+
+# A little-endian float64 is an infinity or a NaN exactly when its 11 exponent bits are all
+# ones: the low 7 bits of its byte 7 and the high 4 bits of its byte 6.
+_EXP_HI = bytes(int(b & 0x7F == 0x7F) for b in range(256))
+_EXP_LO = bytes(int(b & 0xF0 == 0xF0) for b in range(256))
+
+
+def all_finite_f64le(data: bytes) -> bool:
+    """Are all the little-endian float64 values in ``data`` (a multiple of 8 bytes) finite?
+
+    The same answer as ``np.isfinite(np.frombuffer(data, "<f8")).all()``, from two byte
+    translations and an AND: no numpy call, whose first use in a tick costs tens of µs on a
+    busy machine (its code is out of the caches after the robot slept; docs/benchmarks.md)."""
+    hi = int.from_bytes(data[7::8].translate(_EXP_HI), "little")
+    return not hi or not (hi & int.from_bytes(data[6::8].translate(_EXP_LO), "little"))
 
 
 # -- control messages -------------------------------------------------------------------------

@@ -197,3 +197,20 @@ def test_lateness_histogram_percentiles_in_constant_memory() -> None:
     assert h.max == values.max()
     h.add(5.0)  # beyond the bins: the maximum is still exact
     assert h.max == 5.0
+
+
+
+def test_the_finiteness_check_on_bytes_is_numpys() -> None:
+    # Every value of the two bytes that hold the exponent (and the sign and top mantissa bits),
+    # the other six bytes random: infinities, NaNs of many payloads, subnormals, normals.
+    rng = np.random.default_rng(5)
+    b6, b7 = np.meshgrid(np.arange(256, dtype=np.uint8), np.arange(256, dtype=np.uint8))
+    values = rng.integers(0, 256, size=(256 * 256, 8), dtype=np.uint8)
+    values[:, 6], values[:, 7] = b6.ravel(), b7.ravel()
+    finite = np.isfinite(values.view("<f8").ravel())
+    assert 0 < finite.sum() < len(finite)
+    for i in range(0, len(values), 4096):  # whole blocks: the answer for many values at once
+        block = values[i:i + 4096]
+        assert envelope.all_finite_f64le(block.tobytes()) == bool(finite[i:i + 4096].all())
+    for v, fin in zip(values[::7], finite[::7], strict=True):  # and value by value
+        assert envelope.all_finite_f64le(v.tobytes()) == bool(fin), v
