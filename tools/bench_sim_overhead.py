@@ -36,10 +36,14 @@ from pathlib import Path
 from robots.app import FormationApp
 from robots.mission import load
 from runtime.sim import simulate
+import inspect
 m = load(sys.argv[1])
+# The 3D scene (docs/view.md) came after some revisions: with --no-scene it is left out where
+# the tree can leave it out, so both sides write the same channels.
+kw = {"scene": False} if sys.argv[2] == "no-scene" and "scene" in inspect.signature(simulate).parameters else {}
 with tempfile.TemporaryDirectory() as d:
     c0 = time.process_time()
-    simulate(FormationApp(), m, Path(d) / "run", progress=False, summarize=False)
+    simulate(FormationApp(), m, Path(d) / "run", progress=False, summarize=False, **kw)
     print(time.process_time() - c0)
 """
 
@@ -76,9 +80,9 @@ for line in open("/proc/self/status"):
 """
 
 
-def _measure(tree: Path, script: str, mission: Path) -> float:
+def _measure(tree: Path, script: str, mission: Path, scene: str) -> float:
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    out = subprocess.run([sys.executable, "-c", script, str(mission)], cwd=tree, env=env,
+    out = subprocess.run([sys.executable, "-c", script, str(mission), scene], cwd=tree, env=env,
                          capture_output=True, text=True, check=True)
     return float(out.stdout.strip().splitlines()[-1])
 
@@ -97,7 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mission", default="configs/fleet100.yaml")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true", help="print the samples as JSON too")
+    ap.add_argument("--no-scene", action="store_true",
+                    help="fleet sim without the 3D scene where a tree can leave it out (the same channels as a "
+                         "revision from before the scene)")
     args = ap.parse_args(argv)
+    scene = "no-scene" if args.no_scene else "scene"
     tmp = Path(tempfile.mkdtemp(prefix="bench-old-"))
     old = tmp / "tree"
     subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), args.old],
@@ -109,9 +117,9 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(args.repeat):
             for name, tree in trees.items():
                 mission = tree / args.mission
-                samples[name]["cpu"].append(_measure(tree, _SIM, mission))
-                samples[name]["host"].append(_measure(tree, _HOST, mission))
-                samples[name]["rss"].append(_measure(tree, _RSS, mission))
+                samples[name]["cpu"].append(_measure(tree, _SIM, mission, scene))
+                samples[name]["host"].append(_measure(tree, _HOST, mission, scene))
+                samples[name]["rss"].append(_measure(tree, _RSS, mission, scene))
         load_after = _load()
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)],
