@@ -119,10 +119,12 @@ def main() -> int:
         page.add_init_script(SUBPROTOCOL_SHIM)
         try:
             _drive(page, args)
-        except Exception:
-            page.screenshot(path=str(args.out / "failed.png"))
-            print(f"failed: the viewer as it was is in {args.out / 'failed.png'}", file=sys.stderr)
-            raise
+        except Exception as e:
+            print(f"failed: {type(e).__name__}: {e}", file=sys.stderr)
+            with contextlib.suppress(Exception):
+                page.screenshot(path=str(args.out / "failed.png"), timeout=180_000)
+                print(f"the viewer as it was: {args.out / 'failed.png'}", file=sys.stderr)
+            return 1
         finally:
             ctx.close()
     return 0
@@ -138,8 +140,8 @@ def _dismiss_hint(page: Any) -> None:
     """Close the 3D panel's first-use hint "Open settings to configure ...", if it is shown."""
     with contextlib.suppress(Exception):
         hint = page.get_by_text("Open settings to configure", exact=False).first
-        if hint.is_visible():
-            hint.locator("xpath=..").get_by_role("button").first.click(timeout=3000)
+        hint.wait_for(timeout=3000)
+        hint.locator("xpath=..").get_by_role("button").first.click(timeout=3000)
 
 
 def _select_layout(page: Any, stem: str) -> None:
@@ -169,12 +171,13 @@ def _drive(page: Any, args: argparse.Namespace) -> None:
     dialog.get_by_role("button", name="Open", exact=True).click()
     t0 = time.monotonic()
     print(f"connection: {args.ws} opened")
+    _dismiss_hint(page)
     for name, at, stem in sorted(args.shot, key=lambda s: s[1]):
         time.sleep(max(0.0, t0 + at - time.monotonic()))
         if stem is not None:
             _select_layout(page, stem)
             time.sleep(args.settle)
-        _dismiss_hint(page)
+        _dismiss_hint(page)  # each new 3D panel shows it once
         path = args.out / f"{name}.png"
         page.screenshot(path=str(path), timeout=180_000)
         print(f"{path}: {time.monotonic() - t0:.1f} s after the connection" + (f", layout {stem}" if stem else ""))
