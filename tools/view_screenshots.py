@@ -11,17 +11,19 @@ layout* button (the file chooser answered with the file), selects the first, the
 connection (*Open connection*, *Foxglove WebSocket*, the URL ``--ws``). A shot ``NAME@S`` is
 taken S seconds after the connection was opened and saved as ``OUT/NAME.png``; ``NAME@S:STEM``
 first selects the imported layout named STEM (its file name without ``.json``) at S seconds and
-takes the shot ``--settle`` seconds later (the new panels draw what arrives from then on). Start
-the run with ``fleet sim ... --view PORT --view-wait 600``: it waits for the viewer's
-subscriptions and then runs at real time, so S is roughly the mission time (the viewer's own
-clock, in its *Data source* sidebar, is in each shot).
+takes the shot ``--settle`` seconds later (the new panels draw what arrives from then on; that
+layout stays selected for the shots after it). Start the run with ``fleet sim ... --view PORT
+--view-wait 600 [--pace X]``: it waits for the viewer's subscriptions and then runs at X times
+real time, so S times X is roughly the mission time (the viewer's own clock, in its *Data
+source* sidebar, is in each shot).
 
-The viewer is not part of the project; any web build of Foxglove Studio 1.x (the open-source
-``@foxglove/studio-base``) works, Lichtblick's too. Studio 1.x predates the subprotocol name
+The viewer is not part of the project. Tried with Foxglove Studio 1.48 (the open-source
+``@foxglove/studio-base``, run by the page in tools/studio_web/); Lichtblick, its fork, has the
+same buttons but was not tried. Studio 1.x predates the subprotocol name
 ``foxglove.sdk.v1`` that foxglove-sdk's server requires (the same protocol as
 ``foxglove.websocket.v1``, renamed): the page is given a script that adds that name to the
-subprotocols the viewer's socket worker offers and reports the old name back to the viewer, as
-Lichtblick and the Foxglove app do themselves. Nothing else of the viewer is changed.
+subprotocols the viewer's socket worker offers and reports the old name back to the viewer (a
+viewer that offers the new name itself is left alone). Nothing else of the viewer is changed.
 """
 
 from __future__ import annotations
