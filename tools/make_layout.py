@@ -2,13 +2,16 @@
 
     python tools/make_layout.py [--robots N] [--target X,Y] [--distance D] [--out configs/foxglove-layout.json]
 
-The layout is in the format Foxglove's *Import layout* reads and its *Export* writes (panels in
-``configById``, their arrangement in ``layout``), the format Foxglove Studio 1.x and Lichtblick
-read too: a 3D panel on the scene topics in the frame ``world``, seen from above; plots of the
-centroid, formation and estimation errors and of every robot's tick lateness; the fault events'
-log. Lateness is plotted for robots 0..N-1 (default 5); add more series in the app for larger
-fleets. ``--target`` and ``--distance`` centre the 3D panel elsewhere and zoom it (the camera's
-distance: the panel shows about that many metres across). Opened in Foxglove Studio 1.48 by tools/view_screenshots.py (docs/view.md#screenshots).
+The layout is in the format Foxglove Studio's *Import layout* reads and its *Export* writes
+(panels in ``configById``, their arrangement in ``layout``): Studio 1.x's (opened in 1.48) and
+so its fork Lichtblick's (not tried); not foxglove-sdk's ``foxglove.layouts`` (``content``
+trees), as Studio 1.48's import takes a file as ``configById`` and ``layout``. It holds: a 3D
+panel on the scene topics in the frame ``world``, seen from above; plots of the centroid,
+formation and estimation errors and of every robot's tick lateness; the fault events' log.
+Lateness is plotted for robots 0..N-1 (default 5); add more series in the app for larger fleets.
+``--target`` and ``--distance`` centre the 3D panel elsewhere and zoom it (the camera's
+distance: the panel shows about that many metres across). Opened in Foxglove Studio 1.48 by
+tools/view_screenshots.py (docs/view.md#screenshots).
 """
 
 from __future__ import annotations
