@@ -47,6 +47,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--router", help="use this existing Zenoh router (e.g. started with fleet router) instead of a hub")
     r.add_argument("--zenoh-config", type=Path,
                    help="with --router: the launcher's session from this JSON5 file (e.g. a peer of a mesh)")
+    r.add_argument("--cell", action="append", default=[], metavar="IDS",
+                   help="the robots of one cell, e.g. 0-3 (repeat for each cell; every robot in one): one "
+                   "router per cell, the routers meshed, each robot a client of its cell's router")
     r.add_argument("--stagger", type=float, default=0.5,
                    help="spread the robots' wake-ups over this fraction of the period (0: all at once)")
     r.add_argument("--fleet-key-file", type=Path,
@@ -340,7 +343,8 @@ def _launch(args: argparse.Namespace, live: Any, view_opts: dict[str, Any]) -> A
                               stagger=args.stagger, fleet_key=auth.load_key(args.fleet_key_file),
                               fleet_key_file=args.fleet_key_file, router=args.router,
                               certs=args.certs, mtls=args.mtls, usrpwd=args.usrpwd, acl=args.acl,
-                              zenoh_config=args.zenoh_config, view=live, view_options=view_opts))
+                              zenoh_config=args.zenoh_config, cells=tuple(args.cell), view=live,
+                              view_options=view_opts))
 
 
 def _report_run(args: argparse.Namespace, result: Any) -> int:

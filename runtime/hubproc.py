@@ -78,17 +78,19 @@ def hub_config(spec: dict[str, Any]) -> tuple[Any, Any]:
     from runtime import zenohcfg
 
     listen = list(spec["listen"])
+    connect = list(spec.get("connect", ()))  # the routers of other cells (runtime.cells)
     certs = spec.get("certs")
     launcher = None
     if not certs:
-        config = zenohcfg.router_config(listen)
+        config = zenohcfg.router_config(listen, connect=connect)
     else:
         from runtime.security import SecuritySpec, apply_router_security, secure_endpoint
 
         d = Path(certs)
         mtls, usrpwd = spec.get("mtls", False), spec.get("usrpwd", False)
         router = SecuritySpec.from_dir(d, "router", mtls=mtls, usrpwd=usrpwd, acl=spec.get("acl", False))
-        config = apply_router_security(zenohcfg.router_config([secure_endpoint(e) for e in listen]), router,
+        config = apply_router_security(zenohcfg.router_config([secure_endpoint(e) for e in listen],
+                                                                  connect=[secure_endpoint(e) for e in connect]), router,
                                        fleet=spec["fleet"], robots=int(spec["robots"]))
         launcher = SecuritySpec.from_dir(d, "launcher", mtls=mtls, usrpwd=usrpwd)
     config.insert_json5("transport/link/tx/lease", str(int(spec.get("lease_ms", HUB_LEASE_MS))))

@@ -31,6 +31,7 @@ import subprocess
 import sys
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -81,6 +82,9 @@ class RunConfig:
     """A :class:`runtime.view.LiveServer`: the launcher follows the robots' recordings and shows
     the fleet on it (``fleet run --view``)."""
     view_options: dict[str, Any] = field(default_factory=dict)
+    cells: tuple[str, ...] = ()
+    """``fleet run --cell IDS`` (repeatable): one router per cell, meshed; each robot a client of its
+    cell's router (runtime/cells.py)."""
 
 
 @dataclass
@@ -110,14 +114,14 @@ class RunResult:
 
 
 def connect_launcher(endpoint: str, security: Any = None, config_file: Path | None = None,
-                     lease_ms: int | None = None) -> tuple[Transport, str]:
+                     lease_ms: int | None = None, fallbacks: Sequence[str] = ()) -> tuple[Transport, str]:
     """The launcher's own transport: a client of the hub (or of ``--router``), and the endpoint the
-    robots are given."""
+    robots are given. ``fallbacks``: routers its session moves to if the hub dies (the other cells')."""
     from runtime import zenohcfg
     from runtime.transport import zenoh as zenoh_transport
 
     config = zenohcfg.config_from_file(config_file, field="--zenoh-config") if config_file is not None \
-        else zenohcfg.client_config([endpoint], lease_ms=lease_ms)
+        else zenohcfg.client_config([endpoint, *fallbacks], lease_ms=lease_ms)
     if security is not None:
         from runtime.security import apply_client_security, secure_endpoint
 
@@ -166,6 +170,18 @@ class Launcher:
         if bad:
             raise FleetError(f"--only: robot {bad[0]} does not exist (robots.count is {n})")
         self.local = only
+        self.cells = None
+        if cfg.cells:
+            from runtime.cells import Cells
+
+            if cfg.router is not None:
+                raise FleetError("--cell starts the cells' routers itself: without --router (with --router, "
+                                 "run one fleet router per cell, docs/deploy.md)")
+            if cfg.certs is not None:
+                raise FleetError("--cell does not take --certs yet: secure the cells' routers with fleet router "
+                                 "(docs/deploy.md)")
+            self.cells = Cells.parse(cfg.cells, n)
+        self.mesh: Any = None  # runtime.cells.Mesh: the cells' routers
         self.stop = asyncio.Event()
         """Set by SIGINT or SIGTERM: the run stops (every loop is cancelled, the children are stopped)."""
         self.interrupted = False
@@ -267,6 +283,16 @@ class Launcher:
         if self.cfg.router:
             hub, endpoint = await asyncio.to_thread(connect_launcher, self.cfg.router, self._security("launcher"),
                                                     self.cfg.zenoh_config)
+        elif self.cells is not None:
+            from runtime.cells import Mesh
+
+            self.mesh = Mesh(self.cells, self._hub_spec(HUB_LEASE_MS), run_dir / "logs")
+            stack.push_async_callback(asyncio.to_thread, self.mesh.close)
+            await asyncio.to_thread(self.mesh.start)
+            # A client of cell 0's router that moves to another router if its own dies.
+            hub, endpoint = await asyncio.to_thread(connect_launcher, self.mesh.endpoints[0], None,
+                                                    lease_ms=HUB_LEASE_MS, fallbacks=self.mesh.endpoints[1:])
+            self.say(f"fleet run: {len(self.cells.groups)} cells, one router each, meshed: {self.mesh.describe()}")
         else:
             # The hub runs in a process of its own: a launcher that is stopped or busy does not
             # stop the fleet's traffic, and a hub that stops answering can be replaced.
@@ -332,6 +358,8 @@ class Launcher:
     def _spawn(self, i: int, mission_file: Path, endpoint: str, run_dir: Path, restart: int = 0,
                standby: bool = False) -> None:
         log_path = run_dir / "logs" / (f"robot-{i}-{restart}.log" if restart else f"robot-{i}.log")
+        if self.mesh is not None:
+            endpoint = self.mesh.endpoint_of(i)  # a client of its own cell's router only
         # An agent waits for the start longer than the launcher waits for every robot to be alive.
         argv = agent_command(mission_file, i, endpoint, run_dir, self.cfg.lease_ms,
                              start_timeout=self._alive_timeout() + 60.0)
@@ -376,6 +404,7 @@ class Launcher:
         rundir.write_json(self.run_dir / "pids.json", {
             "launcher": os.getpid(), "hub": self.hub_endpoint,
             "hub_pid": self.hubproc.pid if self.hubproc is not None else None,
+            **({"hub_pids": self.mesh.pids, "hubs": self.mesh.endpoints} if self.mesh is not None else {}),
             "robots": {str(i): c.proc.pid for i, c in self.children.items()},
             "all": [c.proc.pid for c in procs],
         })
@@ -569,6 +598,8 @@ class Launcher:
         done = asyncio.Event()
         loop = asyncio.get_running_loop()
         loop.call_later(max(0.0, self._t0 - time.time()), self._child_exit.set)  # no robot left: ends after t0
+        if self.mesh is not None:
+            self.mesh.watch(loop, self._cell_router_died)
         try:
             async with asyncio.TaskGroup() as tg:
                 self._tg = tg
@@ -589,6 +620,9 @@ class Launcher:
             if len(group.exceptions) == 1:
                 raise group.exceptions[0] from None
             raise
+        finally:
+            if self.mesh is not None:
+                self.mesh.unwatch_all(loop)
         self._failed |= self._reap(started=True)
         if self._hub_silent_since is not None:
             self.hub_down_s += time.monotonic() - self._hub_silent_since
@@ -733,6 +767,10 @@ class Launcher:
         """The mission's end (wall clock) plus a grace for the last messages."""
         await asyncio.sleep(max(0.0, end_wall - time.time()))
         done.set()
+
+    def _cell_router_died(self, cell: int, code: int | None) -> None:
+        t = self._t_now()
+        self._hub_event(t, "cell_router_lost", self.mesh.died(cell, t, code))
 
     def _hub_event(self, t: float, kind: str, detail: str) -> None:
         self.hub_events.append({"t": t, "kind": kind, "robot": None, "detail": detail})
@@ -899,6 +937,8 @@ class Launcher:
         data_lost = False
         if not started:
             problems.append("the mission never started")
+        if self.mesh is not None:
+            problems.extend(self.mesh.problems())  # the cause first: what it cost follows
         if summary.get("merge_error"):
             data_lost = True
             problems.append(f"the run could not be merged: {summary['merge_error']}")
