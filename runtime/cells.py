@@ -178,9 +178,24 @@ class Mesh:
         return (f"the router of {self.cells.describe(cell)} {how}: that cell is cut off, "
                 f"the other cells go on")
 
-    def problems(self) -> list[str]:
-        """The verdict's lines: each dead router with its cell's robots."""
-        return [f"the router of {self.cells.describe(d.cell)} died at t = {d.t:.1f} s" for d in self.deaths]
+    def problems(self, links: dict[str, dict[str, Any]]) -> list[str]:
+        """The verdict's lines: each dead router with its cell's robots, and how the links among the
+        robots of the cells still served fared over the run (``links``: the summary's, ``"j->i"``)."""
+        if not self.deaths:
+            return []
+        cut = {i for d in self.deaths for i in self.cells.groups[d.cell]}
+        rest = [v.get("usable_ratio") for name, v in links.items()
+                if not {int(x) for x in name.split("->")} & cut]
+        known = [r for r in rest if r is not None]
+        if not rest:
+            others = "no link among the other cells"
+        elif len(known) < len(rest):
+            others = "the links among the other cells: usable ratio unknown"
+        else:
+            others = f"the links among the other cells: usable min {min(known):.2f}"
+        lines = [f"the router of {self.cells.describe(d.cell)} died at t = {d.t:.1f} s" for d in self.deaths]
+        lines[-1] += f" ({others})"
+        return lines
 
     def close(self) -> None:
         for h in reversed(self.hubs):

@@ -938,7 +938,7 @@ class Launcher:
         if not started:
             problems.append("the mission never started")
         if self.mesh is not None:
-            problems.extend(self.mesh.problems())  # the cause first: what it cost follows
+            problems.extend(self.mesh.problems(summary.get("links", {})))  # the cause first: what it cost follows
         if summary.get("merge_error"):
             data_lost = True
             problems.append(f"the run could not be merged: {summary['merge_error']}")

@@ -129,7 +129,8 @@ def fleet_process(args: list[str], cwd: Path = ROOT, command: list[str] | None =
         if out is not None and (out / "pids.json").is_file():
             info = json.loads((out / "pids.json").read_text())
             kill_pids([*(info.get("all") or list(info["robots"].values())),
-                       *([info["hub_pid"]] if info.get("hub_pid") else [])])
+                       *([info["hub_pid"]] if info.get("hub_pid") else []),
+                       *(p for p in info.get("hub_pids", []) if p)])
 
 
 @contextmanager

@@ -221,3 +221,147 @@ def test_meshed_routers_carry_a_fleet_across_cells_and_a_dead_router_cuts_only_i
             close_session(s, timeout=1.0)
         for r in routers:
             r.kill()
+
+
+# -- fleet run --cell: one router per cell, meshed ---------------------------------------------
+
+CELLS = ["--cell", "0-1", "--cell", "2-3", "--cell", "4-5"]
+
+
+def six_robot_mission(tmp_path: Path, duration: float) -> Path:
+    """quick.yaml with six robots on a complete graph: every robot hears every cell."""
+    import yaml
+
+    from tests.conftest import CONFIGS
+
+    raw = yaml.safe_load((CONFIGS / "quick.yaml").read_text())
+    raw.update({"name": "cells6", "fleet": "cells6", "duration": duration,
+                "topology": [{"at": 0, "preset": "complete"}]})
+    raw["robots"] = {"count": 6, "dims": 2, "initial": [[0.0, 0.0], [0.4, -0.2], [0.1, 0.5], [-0.3, 0.3],
+                                                        [0.6, 0.2], [-0.2, -0.4]]}
+    path = tmp_path / "cells6.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def link_records(run_dir: Path, robot: int) -> list[dict]:
+    from runtime.runs import read_messages
+
+    return [m for _t, _s, m in read_messages(run_dir / "robots" / f"robot-{robot}.mcap")]
+
+
+def on_time(run_dir: Path, robots: list[int]) -> bool:
+    """Every tick of these robots ran (none held) on every in-neighbour's estimate of that tick (age 0),
+    none missing after tick 0 (at tick 0 no estimate exists yet, in fleet sim as in fleet run)."""
+    import math
+
+    for i in robots:
+        for m in link_records(run_dir, i):
+            held = m["lateness"] is None or not math.isfinite(m["lateness"])
+            if held or (m["k"] > 0 and m["missing"]) or any(abs(a) >= 1e-9 for a in m["ages"]):
+                return False
+    return True
+
+
+def pids_of(run_dir: Path) -> dict:
+    import json
+
+    return json.loads((run_dir / "pids.json").read_text())
+
+
+def test_cells_are_parsed_into_a_partition_of_the_robots() -> None:
+    from runtime.cells import Cells, cell_listen
+    from runtime.errors import FleetError
+
+    cells = Cells.parse(["0-1", "2,3", "4-5"], 6)
+    assert cells.groups == ((0, 1), (2, 3), (4, 5))
+    assert [cells.cell_of(i) for i in range(6)] == [0, 0, 1, 1, 2, 2]
+    assert cells.describe(2) == "cell 2 (robots 4-5)"
+    for specs, why in [(["0-1", "1-5"], "robot 1 is in cell 0 and in cell 1"),
+                       (["0-1", "2-4"], "robots 5 are in no cell"), (["0-6", "7"], "robot 6 does not exist"),
+                       (["0-5"], "at least two cells"), (["0-1", "x"], "expected robot ids"),
+                       (["3-1", "0"], "not a range")]:
+        with pytest.raises(FleetError, match=why):
+            Cells.parse(specs, 6)
+    assert cell_listen("tcp/127.0.0.1:0", 2) == "tcp/127.0.0.1:0"
+    assert cell_listen("tcp/0.0.0.0:7447", 2) == "tcp/0.0.0.0:7449"
+
+
+def test_fleet_run_over_three_meshed_cells_equals_fleet_sim_when_estimates_are_on_time(tmp_path: Path) -> None:
+    """`fleet run --cell 0-1 --cell 2-3 --cell 4-5`: three router processes, each robot a client of its
+    own cell's router (checked on the agents' command lines), every estimate crossing the mesh. When
+    every estimate used was the one for its tick the run equals fleet sim to the bit."""
+    import json
+
+    import numpy as np
+    import yaml
+
+    from robots.app import FormationApp
+    from robots.mission import parse
+    from runtime.runs import load_run
+    from runtime.sim import simulate
+    from tests.runtime.fleetproc import fleet_process, pid_alive
+
+    path = six_robot_mission(tmp_path, 15.0)
+    out = tmp_path / "run"
+    with fleet_process(["run", str(path), "--speed", "10", "--out", str(out), "--no-progress", *CELLS]) as p:
+        p.wait_line("robots alive", 120.0)
+        info = pids_of(out)
+        hubs = info["hubs"]
+        assert len(hubs) == len(set(hubs)) == 3 and all(pid_alive(pid) for pid in info["hub_pids"])
+        for i, pid in info["robots"].items():
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                argv = f.read().decode().split("\0")
+            assert argv[argv.index("--connect") + 1] == hubs[int(i) // 2], (i, argv)
+        assert p.wait(timeout=120) == 0, "".join(p.err)
+    assert not any(pid_alive(pid) for pid in info["hub_pids"])  # the launcher closed its routers
+    assert "3 cells, one router each, meshed: cell 0 (robots 0-1)" in "".join(p.err)
+    summary = json.loads((out / "summary.json").read_text())
+    assert all(r["ticks"] == 51 for r in summary["robots"].values())
+    assert len(summary["links"]) == 30
+    sim = simulate(FormationApp(), parse(yaml.safe_load(path.read_text())), tmp_path / "sim", progress=False)
+    a, b = load_run(tmp_path / "sim").channel("/fleet/metrics"), load_run(out).channel("/fleet/metrics")
+    if on_time(out, list(range(6))):
+        for key in ("centroid_error", "formation_error", "estimation_error"):
+            assert np.array_equal(a[key], b[key]), key
+    else:  # a late estimate (a busy machine) perturbs the errors a little, then it decays
+        assert summary["fleet"]["usable_ratio_min"] >= 0.9
+        assert abs(b["formation_error"][-1] - a["formation_error"][-1]) < 0.05
+    assert sim.summary["errors"]["estimation_error"]["final"] < sim.summary["errors"]["estimation_error"]["initial"]
+
+
+def test_a_dead_cell_router_cuts_only_its_cell_and_the_verdict_names_it(tmp_path: Path) -> None:
+    """kill -9 of cell 2's router a third into the run: robots 4-5 lose the fleet, the robots of cells 0
+    and 1 keep every estimate of each other fresh to the end, and the run fails (exit 1) with a last
+    line naming the dead router, its robots and the links it cut."""
+    import json
+    import os
+
+    from tests.runtime.fleetproc import fleet_process, pid_alive, wait_until
+
+    path = six_robot_mission(tmp_path, 30.0)
+    out = tmp_path / "run"
+    with fleet_process(["run", str(path), "--speed", "5", "--out", str(out), "--no-progress", *CELLS]) as p:
+        p.wait_line("robots alive", 120.0)
+        wait_until(lambda: any(m["k"] >= 33 for m in link_records(out, 0)), 60.0, "robot 0's tick 33")
+        dead = pids_of(out)["hub_pids"][2]
+        os.kill(dead, signal.SIGKILL)
+        p.wait_line("the router of cell 2 (robots 4-5) was killed", 30.0)
+        assert p.wait(timeout=120) == 1, "".join(p.err)
+    assert not pid_alive(dead)
+    last = p.out[-1] if p.out and "fleet run:" in p.out[-1] else p.err[-1]
+    assert last.startswith("fleet run: FAILED (exit 1): the router of cell 2 (robots 4-5) died at t = "), last
+    assert "(the links among the other cells: usable min 1.00)" in last, last
+    assert "robots 4-5 were lost at t = " in last, last
+    summary = json.loads((out / "summary.json").read_text())
+    links = summary["links"]
+    cut = {name for name in links if {"4", "5"} & set(name.split("->"))}
+    assert len(cut) == 18
+    assert all(links[n]["usable_ratio"] < 0.5 for n in cut), links
+    assert all(v["usable_ratio"] == 1.0 for n, v in links.items() if n not in cut), links
+    for i in range(4):  # cells 0 and 1 carried on: every tick ran, on estimates of each other of that tick
+        recs = link_records(out, i)
+        assert len(recs) == 101
+        assert all(not set(m["missing"]) & {0, 1, 2, 3} - {i} for m in recs if m["k"] > 0), i
+        late = [m["k"] for m in recs if m["k"] > 45 and not {4, 5} <= set(m["missing"])]
+        assert late == [], (i, late)  # and nothing of the cut cell after the kill
