@@ -386,15 +386,24 @@ def _matching(status: Any) -> bool:
     return bool(getattr(status, "matching", status))
 
 
-def ping_hub(session: zenoh.Session, timeout: float = 1.0) -> str | None:
-    """Query the hub through ``session``; its Zenoh id, or None if no answer within ``timeout`` [s]."""
+def ping_hub(session: zenoh.Session, timeout: float = 1.0, want: str | None = None) -> str | None:
+    """Query the hub through ``session``; its Zenoh id, or None if no answer within ``timeout`` [s].
+
+    Every hub of a mesh of routers answers (runtime/cells.py), all on the same key: the replies are
+    taken unconsolidated (Zenoh's default keeps one reply per key, any router's), and with ``want``
+    (a Zenoh id) the answer of that hub is looked for among them.
+    """
+    first = None
     try:
-        for reply in session.get(PING_KEY, timeout=timeout):
+        for reply in session.get(PING_KEY, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
             if reply.ok is not None:
-                return reply.ok.payload.to_string()
+                zid = reply.ok.payload.to_string()
+                if want is None or zid == want:
+                    return zid
+                first = first or zid
     except zenoh.ZError:
-        return None
-    return None
+        return first
+    return first
 
 
 def probe_hub(client: zenoh.Config, zid: str, timeout: float, *, close_timeout: float = 2.0,
@@ -406,7 +415,7 @@ def probe_hub(client: zenoh.Config, zid: str, timeout: float, *, close_timeout: 
     try:
         while (left := deadline - time.monotonic()) > 0:
             t0 = time.monotonic()
-            if ping_hub(session, timeout=min(left, 0.5)) == zid:
+            if ping_hub(session, timeout=min(left, 0.5), want=zid) == zid:
                 return time.monotonic() - t0
         raise TransportError(f"{what or 'hub ' + zid} did not answer within {timeout:g} s")
     finally:

@@ -780,3 +780,140 @@ def test_tcp_listening_sees_a_listener_of_the_process_only_once_it_listens() -> 
     finally:
         s.close()
     assert not netns.tcp_listening(os.getpid(), lo, port)
+
+
+# -- 6. three cells, each with its own router, the routers meshed -----------------------------
+
+CELL_HOSTS = ("cella", "cellb", "cellc")
+
+
+def six_robots(tmp_path: Path, name: str, duration: float) -> Path:
+    """Six robots on a complete graph: every robot hears every cell."""
+    return mission_file(tmp_path, name, duration=duration, robots={
+        "count": 6, "dims": 2,
+        "initial": [[0.0, 0.0], [0.4, -0.2], [0.1, 0.5], [-0.3, 0.3], [0.6, 0.2], [-0.2, -0.4]]})
+
+
+class CellDeployment(Deployment):
+    """The N-host recipe of docs/deploy.md with N = 3: host ``cella``, ``cellb``, ``cellc`` each runs the router of
+    its cell (``fleet router --listen tcp/<host>:7447 --connect`` the routers before it); robots
+    2k and 2k+1, each in its own namespace, are clients of cell k's router only; the launcher runs on
+    host ``cella`` with ``--router`` its own cell's router and no robot of its own."""
+
+    routers: list[subprocess.Popen[bytes]]
+
+    def router_ep(self, k: int) -> str:
+        return f"tcp/{self.h.plan.host_addr(CELL_HOSTS[k])}:{self.h.plan.port}"
+
+    @property
+    def endpoint(self) -> str:
+        return self.router_ep(0)
+
+    def start_routers(self) -> None:
+        self.routers = []
+        for k, host in enumerate(CELL_HOSTS):
+            connect = sum((["--connect", self.router_ep(j)] for j in range(k)), [])
+            r = self.h.spawn(self.h.host_ns(host), [sys.executable, "-m", "runtime", "router", "--listen",
+                                                     self.router_ep(k), *connect], self.logs / f"router-{host}.log",
+                             env=ENV, cwd=self.home(f"router-{host}"))
+            addr, port = self.h.plan.host_addr(host), self.h.plan.port
+            self.wait(lambda r=r, addr=addr: netns.tcp_listening(r.pid, addr, port), 30,
+                      f"router {host} to listen", [r])
+            self.routers.append(r)
+
+    def start_cell_launcher(self) -> subprocess.Popen[bytes]:
+        self.launcher = self.h.spawn(self.h.host_ns(CELL_HOSTS[0]), [
+            sys.executable, "-m", "runtime", "run", str(self.mission), "--only", "", "--router", self.endpoint,
+            "--out", str(self.out), "--speed", repr(float(self.speed)), "--no-progress", "--alive-timeout", "90"],
+            self.logs / "launcher.log", env=ENV, cwd=self.home("launcher"))
+        mission = self.out / "mission.yaml"
+        self.wait(mission.is_file, 30, "the launcher's resolved mission", [self.launcher])
+        self.digest = hashlib.sha256(mission.read_bytes()).hexdigest()
+        return self.launcher
+
+    def start_cell_agents(self) -> None:
+        for i in range(self.n):
+            self.start_agent(i, ["--connect", self.router_ep(i // 2)], connect=False)
+
+
+def cells_deployed(tmp_path: Path, mission: Path, speed: float) -> tuple[netns.NetnsFleet, CellDeployment]:
+    h = netns.NetnsFleet(6, subnet=SUBNET, hosts=CELL_HOSTS)
+    return h, CellDeployment(h, tmp_path, mission, speed)
+
+
+def last_line(log: Path) -> str:
+    lines = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
+    return lines[-1] if lines else ""
+
+
+@pytest.mark.usefixtures("can_run")
+@pytest.mark.netns
+@pytest.mark.processes
+def test_a_fleet_spread_over_three_meshed_routers_in_three_namespaces_equals_fleet_sim(tmp_path: Path) -> None:
+    mission = six_robots(tmp_path, "nscells", 30.0)
+    sim = sim_of(mission, tmp_path / "sim")
+    h, d = cells_deployed(tmp_path, mission, speed=10.0)
+    with h:
+        tag = h.tag
+        d.start_routers()
+        d.start_cell_launcher()
+        d.start_cell_agents()
+        code, summary = d.finish()
+        procs = list(h.procs)
+    assert_all_gone(tag, procs)
+    assert code == 0, d.diagnostics()
+    assert "6 robots alive (0 local)" in tail(d.logs / "launcher.log", 40)
+    assert last_line(d.logs / "launcher.log").startswith("fleet run: ok: 6 robots ran every due tick")
+    for i in range(6):
+        assert d.fetched(i), tail(d.logs / f"robot-{i}.log")  # cells b and c fetched it across the mesh
+    assert all(r["ticks"] == d.n_ticks and r["rejected"] == {} for r in summary["robots"].values())
+    links = summary["links"]
+    assert len(links) == 30
+    assert all(v["delivery_ratio"] >= 0.97 and v["usable_ratio"] >= 0.9 for v in links.values()), links
+    print(f"three cells: {assert_converges_like_sim(d.out, summary, sim, 6)}")
+
+
+@pytest.mark.usefixtures("can_run")
+@pytest.mark.netns
+@pytest.mark.processes
+def test_a_dead_router_in_three_namespaces_cuts_only_its_cell_and_the_verdict_says_so(tmp_path: Path) -> None:
+    """kill -9 of cell c's router a third into the run: robots 4-5 (its clients) lose the fleet and stop
+    once the launcher has been gone for their --launcher-timeout; robots 0-3 on routers a and b keep
+    every estimate of each other fresh to the end; the run fails and its last line names the lost
+    robots and the links cut."""
+    mission = six_robots(tmp_path, "nscellcut", 30.0)
+    h, d = cells_deployed(tmp_path, mission, speed=5.0)
+    with h:
+        tag = h.tag
+        d.start_routers()
+        launcher = d.start_cell_launcher()
+        d.start_cell_agents()
+        watch = [launcher, *d.agents.values()]
+        rec = d.out / "robots" / "robot-0.mcap"
+        d.wait(lambda: rec.is_file() and len(records(d.out, 0)) >= 34, 120, "robot 0's tick 33", watch)
+        h.kill_all(procs=[d.routers[2]])
+        try:
+            code = launcher.wait(timeout=d.raw["duration"] / d.speed + 90)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"the launcher did not finish\n{d.diagnostics()}") from None
+        exits = {i: a.wait(timeout=30) for i, a in d.agents.items()}
+        procs = list(h.procs)
+    assert_all_gone(tag, procs)
+    assert code == 1, d.diagnostics()
+    assert exits == {0: 0, 1: 0, 2: 0, 3: 0, 4: 4, 5: 4}, (exits, d.diagnostics())  # 4: lost the launcher
+    last = last_line(d.logs / "launcher.log")
+    assert last.startswith("fleet run: FAILED (exit 1): "), last
+    assert "robots 4-5 were lost at t = " in last, last
+    assert "18 links usable under 0.50 of the due ticks" in last, last
+    summary = json.loads((d.out / "summary.json").read_text())
+    links = summary["links"]
+    cut = {n for n in links if {"4", "5"} & set(n.split("->"))}
+    assert all(links[n]["usable_ratio"] < 0.5 for n in cut), links
+    assert all(v["usable_ratio"] >= 0.97 for n, v in links.items() if n not in cut), links
+    robots = summary["robots"]
+    assert all(robots[str(i)]["ticks"] == d.n_ticks for i in range(4)), robots
+    for i in range(4):
+        recs = records(d.out, i)
+        stale = [r["k"] for r in recs if r["k"] > 0 and set(r["missing"]) & ({0, 1, 2, 3} - {i})]
+        assert stale == [], (i, stale)
+    print(f"cell cut: {last}")

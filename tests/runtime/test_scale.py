@@ -365,3 +365,25 @@ def test_a_dead_cell_router_cuts_only_its_cell_and_the_verdict_names_it(tmp_path
         assert all(not set(m["missing"]) & {0, 1, 2, 3} - {i} for m in recs if m["k"] > 0), i
         late = [m["k"] for m in recs if m["k"] > 45 and not {4, 5} <= set(m["missing"])]
         assert late == [], (i, late)  # and nothing of the cut cell after the kill
+
+
+def test_each_router_of_a_mesh_is_told_from_the_others_by_its_ping() -> None:
+    """Every router of a mesh answers the hub ping on the same key; Zenoh's default consolidation keeps
+    one reply per key, any router's, so the self-check of the third router of a mesh used to fail
+    ("did not answer within 5 s") whenever another router's answer was the one kept."""
+    from runtime.transport.zenoh import Hub, ping_hub
+
+    hubs: list[Hub] = []
+    session = None
+    try:
+        for k in range(3):
+            hubs.append(Hub(config=zenohcfg.router_config(["tcp/127.0.0.1:0"], connect=[h.endpoint for h in hubs])))
+        hubs[2].wait_ready(timeout=10.0)  # its own answer, among three
+        session = open_session(zenohcfg.client_config([hubs[0].endpoint], timeout_ms=10000), timeout=15.0)
+        for h in hubs:  # every router of the mesh, from a client of the first
+            assert holds_within(lambda h=h: ping_hub(session, 1.0, want=h.zid) == h.zid, 20.0, poll=0.05), h.zid
+    finally:
+        if session is not None:
+            close_session(session, timeout=1.0)
+        for h in reversed(hubs):
+            h.close()
