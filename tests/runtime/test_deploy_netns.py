@@ -850,7 +850,7 @@ def last_line(log: Path) -> str:
 @pytest.mark.netns
 @pytest.mark.processes
 def test_a_fleet_spread_over_three_meshed_routers_in_three_namespaces_equals_fleet_sim(tmp_path: Path) -> None:
-    mission = six_robots(tmp_path, "nscells", 30.0)
+    mission = six_robots(tmp_path, "nscells", 45.0)
     sim = sim_of(mission, tmp_path / "sim")
     h, d = cells_deployed(tmp_path, mission, speed=10.0)
     with h:
