@@ -817,7 +817,7 @@ class CellDeployment(Deployment):
                                                      self.router_ep(k), *connect], self.logs / f"router-{host}.log",
                              env=ENV, cwd=self.home(f"router-{host}"))
             addr, port = self.h.plan.host_addr(host), self.h.plan.port
-            self.wait(lambda r=r, addr=addr: netns.tcp_listening(r.pid, addr, port), 30,
+            self.wait(lambda r=r, addr=addr, port=port: netns.tcp_listening(r.pid, addr, port), 30,
                       f"router {host} to listen", [r])
             self.routers.append(r)
 

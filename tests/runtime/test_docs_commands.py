@@ -244,7 +244,8 @@ def test_the_documented_deployment_runs(scenario: str, tmp_path: Path) -> None:
         assert max(cut) < n_ticks - 5
     if scenario == "cells":  # B's robots crossed the mesh; step 2 ran fleet run --cell on A alone
         due = [r["usable_ratio"] for r in summary["links"].values() if r["usable_ratio"] is not None]
-        assert due and min(due) >= 0.9, summary["links"]  # None: a link never due in this topology
+        assert due, summary["links"]  # None: a link never due in this topology
+        assert min(due) >= 0.9, summary["links"]
         cells = json.loads((homes["A"] / "runs" / "cells" / "summary.json").read_text())
         assert cells["outcome"]["status"] == "ok", cells["outcome"]
         assert sorted(cells["robots"], key=int) == [str(i) for i in range(5)]

@@ -308,7 +308,8 @@ def test_fleet_run_over_three_meshed_cells_equals_fleet_sim_when_estimates_are_o
         p.wait_line("robots alive", 120.0)
         info = pids_of(out)
         hubs = info["hubs"]
-        assert len(hubs) == len(set(hubs)) == 3 and all(pid_alive(pid) for pid in info["hub_pids"])
+        assert len(hubs) == len(set(hubs)) == 3
+        assert all(pid_alive(pid) for pid in info["hub_pids"])
         for i, pid in info["robots"].items():
             with open(f"/proc/{pid}/cmdline", "rb") as f:
                 argv = f.read().decode().split("\0")
@@ -376,7 +377,7 @@ def test_each_router_of_a_mesh_is_told_from_the_others_by_its_ping() -> None:
     hubs: list[Hub] = []
     session = None
     try:
-        for k in range(3):
+        for _ in range(3):
             hubs.append(Hub(config=zenohcfg.router_config(["tcp/127.0.0.1:0"], connect=[h.endpoint for h in hubs])))
         hubs[2].wait_ready(timeout=10.0)  # its own answer, among three
         session = open_session(zenohcfg.client_config([hubs[0].endpoint], timeout_ms=10000), timeout=15.0)
