@@ -94,6 +94,8 @@ def hub_config(spec: dict[str, Any]) -> tuple[Any, Any]:
                                        fleet=spec["fleet"], robots=int(spec["robots"]))
         launcher = SecuritySpec.from_dir(d, "launcher", mtls=mtls, usrpwd=usrpwd)
     config.insert_json5("transport/link/tx/lease", str(int(spec.get("lease_ms", HUB_LEASE_MS))))
+    for key, value in spec.get("zenoh", {}).items():  # Zenoh settings over these (benchmarks: tools/)
+        config.insert_json5(key, json.dumps(value))
     return config, launcher
 
 

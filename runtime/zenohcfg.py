@@ -102,6 +102,19 @@ def _no_scouting(config: zenoh.Config) -> None:
     _set(config, "scouting/multicast/enabled", False)
 
 
+def _no_shared_memory(config: zenoh.Config) -> None:
+    """No shared memory between the processes of one machine (docs/benchmarks.md, "Memory").
+
+    Zenoh 1.x has it on by default, with an implicit optimisation: a session that puts a message
+    larger than 3072 B over a transport to a process on the same machine allocates a 16 MiB
+    shared-memory pool for it, and the receiver maps it. From 187 robots on (a 2-D estimate is
+    85 + 16 N bytes) every robot did so, and the hub mapped every robot's pool: 16 MiB a robot,
+    3.9 GB at 200. The runtime never asks for shared memory; a copy of a few kilobytes is
+    nothing next to that.
+    """
+    _set(config, "transport/shared_memory/enabled", False)
+
+
 def client_config(
     connect: Sequence[str],
     *,
@@ -125,6 +138,7 @@ def client_config(
     c = zenoh.Config()
     _set(c, "mode", "client")
     _no_scouting(c)
+    _no_shared_memory(c)
     _set(c, "scouting/gossip/enabled", False)
     _set(c, "listen/endpoints", [])
     _set(c, "connect/endpoints", eps)
@@ -154,6 +168,7 @@ def router_config(listen: Sequence[str], *, admin: bool = True, connect: Sequenc
     c = zenoh.Config()
     _set(c, "mode", "router")
     _no_scouting(c)
+    _no_shared_memory(c)
     _set(c, "listen/endpoints", eps)
     _set(c, "connect/endpoints", peers)
     if peers:

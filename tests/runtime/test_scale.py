@@ -388,3 +388,48 @@ def test_each_router_of_a_mesh_is_told_from_the_others_by_its_ping() -> None:
             close_session(session, timeout=1.0)
         for h in reversed(hubs):
             h.close()
+
+
+def _shared_memory_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("RssShmem:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def test_estimates_past_3_kb_do_not_make_the_hub_map_a_shared_memory_pool_per_robot(tmp_path: Path) -> None:
+    """Zenoh 1.x puts a message over 3072 B to a process on the same machine into a 16 MiB shared-memory
+    pool of the sender's, which the receiver maps: from 187 robots on (a 2-D estimate is 85 + 16 N B)
+    the hub mapped one pool per robot, 3.9 GB at 200. The runtime's sessions have shared memory off:
+    after 4 KB estimates from three clients have crossed the hub, it maps none."""
+    hub = HubProcess({"listen": [zenohcfg.LOCAL_HUB_LISTEN], "lease_ms": HUB_LEASE_MS}, tmp_path / "hub.log")
+    hub.start()
+    sessions: list[zenoh.Session] = []
+    got = threading.Event()
+    try:
+        assert hub.pid is not None
+        for c in (zenohcfg.client_config([hub.endpoint]), zenohcfg.router_config(["tcp/127.0.0.1:0"])):
+            assert c.get_json("transport/shared_memory/enabled") == "false"
+        for _ in range(4):
+            sessions.append(open_session(zenohcfg.client_config([hub.endpoint], timeout_ms=10000), timeout=15.0))
+        heard: set[int] = set()
+        lock = threading.Lock()
+
+        def on(sample: zenoh.Sample) -> None:
+            with lock:
+                heard.add(int(str(sample.key_expr).rsplit("/", 1)[1]))
+                if len(heard) == 3:
+                    got.set()
+
+        sub = sessions[0].declare_subscriber("scale/shm/*", zenoh.handlers.Callback(on, indirect=False))
+        pubs = [s.declare_publisher(f"scale/shm/{i}") for i, s in enumerate(sessions[1:], 1)]
+        payload = bytes(4096)
+        assert holds_within(lambda: [p.put(payload) for p in pubs] and got.is_set(), 20.0, poll=0.05)
+        assert _shared_memory_mb(hub.pid) < 4.0  # with Zenoh's default: 16 MiB per sender, 48 here
+        sub.undeclare()
+    finally:
+        for s in sessions:
+            close_session(s, timeout=1.0)
+        hub.close()
+        hub.kill()
