@@ -426,7 +426,7 @@ def test_estimates_past_3_kb_do_not_make_the_hub_map_a_shared_memory_pool_per_ro
         pubs = [s.declare_publisher(f"scale/shm/{i}") for i, s in enumerate(sessions[1:], 1)]
         payload = bytes(4096)
         assert holds_within(lambda: [p.put(payload) for p in pubs] and got.is_set(), 20.0, poll=0.05)
-        assert _shared_memory_mb(hub.pid) < 4.0  # with Zenoh's default: 16 MiB per sender, 48 here
+        assert _shared_memory_mb(hub.pid) < 4.0  # with Zenoh's default: 16 MiB or more (a pool per sender)
         sub.undeclare()
     finally:
         for s in sessions:
