@@ -103,7 +103,8 @@ def _no_scouting(config: zenoh.Config) -> None:
 
 
 def _no_shared_memory(config: zenoh.Config) -> None:
-    """No shared memory between the processes of one machine (docs/benchmarks.md, "Memory").
+    """No shared memory between the processes of one machine (docs/benchmarks.md, "Memory of the hub
+    at 200 robots").
 
     Zenoh 1.x has it on by default, with an implicit optimisation: a session that puts a message
     larger than 3072 B over a transport to a process on the same machine allocates a 16 MiB

@@ -27,7 +27,7 @@ def test_transport_settings_table_is_the_code() -> None:
     assert f"| `transport/unicast/open_timeout` | {zenohcfg.OPEN_TIMEOUT_MS} ms for clients |" in text
     for c in (zenohcfg.client_config(["tcp/127.0.0.1:7447"]), zenohcfg.router_config(["tcp/127.0.0.1:0"])):
         assert c.get_json("transport/shared_memory/enabled") == "false"
-    assert "| `transport/shared_memory/enabled` | `false` (agents, launcher, hub, `fleet router`) |" in text
+    assert "| `transport/shared_memory/enabled` | `false` (agents, launcher, hub, `fleet router` without `--zenoh-config`) |" in text
 
 
 def test_launcher_timeout_default_is_documented() -> None:
