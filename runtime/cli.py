@@ -554,7 +554,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     replay = Replay(mcap, args.port, args.host, speed=args.speed, play=not args.paused)
     span = (replay.end_ns - replay.start_ns) / 1e9
     _say(f"view: {replay.url} serves {mcap} ({len(replay.messages)} messages, {span:.1f} s; "
-         f"{'paused' if args.paused else f'playing at {args.speed:g}x'}); Ctrl-C stops")
+         f"{'paused' if args.paused else f'plays at {args.speed:g}x from the start once a viewer subscribes'}); "
+         f"Ctrl-C stops")
     if not any(topic.startswith("/scene/") for topic in replay.specs):
         _say(f"view: {mcap} holds no scene (a campaign case records none: docs/campaigns.md), so the 3D "
              f"panel stays empty; `fleet sim {mcap.parent / 'mission.yaml'} --view` runs it again with one")

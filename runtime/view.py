@@ -693,7 +693,8 @@ class Replay:
         self.context = fg.Context()
         self._lock = threading.Lock()
         self.speed = float(speed)
-        self.playing = bool(play)
+        self.playing = False
+        self._play_on_viewer = bool(play)  # playback starts when the first viewer subscribes
         self.now_ns = self.start_ns
         self.index = 0
         self._seek_to: int | None = self.start_ns  # the first frame: the whole state at the start
@@ -729,6 +730,7 @@ class Replay:
 
         with self._lock:
             self.requests += 1
+            self._play_on_viewer = False  # the viewer said what it wants
             if request.playback_speed and request.playback_speed > 0:
                 self.speed = float(request.playback_speed)
             self.playing = request.playback_command == PlaybackCommand.Play
@@ -741,6 +743,16 @@ class Replay:
                 self.now_ns = self.start_ns
             self._anchor = None
             return self.state(request.request_id, did_seek)
+
+    def viewer_subscribed(self) -> None:
+        """A viewer subscribed to a channel: a replay asked to play starts now, from the start, so
+        that a viewer that takes a while to connect does not arrive at the end."""
+        with self._lock:
+            if self._play_on_viewer:
+                self._play_on_viewer = False
+                self.playing = True
+                self._seek_to = self.start_ns
+                self._anchor = None
 
     def _emit(self, msg: _Msg) -> None:
         with contextlib.suppress(Exception):
@@ -812,6 +824,9 @@ class _Listener(_listener_base()):  # type: ignore[misc]
 
     def on_playback_control_request(self, request: Any) -> Any:
         return self.replay.control(request)
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.replay.viewer_subscribed()
 
 
 def _load(path: Path) -> tuple[list[_Msg], dict[str, Encoded]]:

@@ -272,6 +272,22 @@ def test_fleet_view_seeks_pauses_and_plays(unicycle_run: Path) -> None:
     assert np.isfinite(list(later[0].values())).all()
 
 
+def test_fleet_view_plays_from_the_start_when_the_first_viewer_subscribes(unicycle_run: Path) -> None:
+    """A replay asked to play waits for its first viewer: however long the viewer takes to
+    connect, the first pose it gets is the recording's first, then the run plays on."""
+    truth = states(unicycle_run, 5)
+    with fleet_process(["view", str(unicycle_run), "--port", "0", "--speed", "4"]) as p:
+        port = _address(p, 60)
+        assert any("once a viewer subscribes" in ln for ln in p.out + p.err), p.out + p.err
+        client = FoxgloveClient("127.0.0.1", port, timeout=60)
+        client.wait_for(lambda c: c.topic_channel("/robot/0/pose") is not None, 30, "advertise")
+        client.subscribe(["/robot/0/pose"])
+        got = _collect_poses(client, 1, until_closed=False, limit=3)
+        client.close()
+    stamps = sorted(got[0])
+    assert stamps == sorted(truth[0])[:3], (stamps, sorted(truth[0])[:3])
+
+
 def test_view_on_a_port_in_use_is_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import socket
 
