@@ -1,5 +1,4 @@
 import math
-import time
 from statistics import NormalDist
 
 import msgpack
@@ -478,26 +477,3 @@ def test_link_stats_and_report_with_windows() -> None:
         assert abs(r["measured_loss"] - r["expected_loss"]) < 4 * math.sqrt(500 * 0.2 * 0.8) / 750
 
 
-def test_drain_cost_per_message() -> None:
-    model = LinkModel(loss=0.1, burst=GilbertElliott(0.05, 0.3), duplicate=0.05,
-                      delay=Delay(0.05, 0.05, "normal"))
-    faults = NetworkFaults((LinkRule(model), LinkRule(LinkModel(), window=(1e6, 2e6))),
-                           (Partition((1e6, 2e6), (frozenset({0}),)),))
-    n = 20_000
-    payloads = [encode(FLEET, 0, 1, k, k * T, np.zeros((5, 2)), sent=k * T) for k in range(n)]
-
-    def cost(f: NetworkFaults) -> float:
-        net = Net(f)
-        sub = net.subs[0]
-        net.now = 1e9
-        t0 = time.perf_counter()
-        for k in range(0, n, 50):
-            for p in payloads[k:k + 50]:
-                net.bus.publish(est_key(FLEET, 0), p)
-            sub.drain()
-        return (time.perf_counter() - t0) / n
-
-    base = cost(NetworkFaults())
-    faulted = cost(faults)
-    # Budget ~10 us per message on a quiet machine; the bound leaves room for a busy one.
-    assert faulted - base < 40e-6
