@@ -89,11 +89,7 @@ def lower_priority(nice: int = VIEW_NICE) -> dict[str, Any]:
         return got
     if _set_autogroup_nice(nice):
         got["autogroup"] = nice
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
-    for tid in tids:
+    for tid in _thread_ids():
         with contextlib.suppress(OSError, AttributeError):
             os.setpriority(os.PRIO_PROCESS, tid, nice)
             got["nice"] = nice
@@ -104,15 +100,19 @@ def lower_priority(nice: int = VIEW_NICE) -> dict[str, Any]:
     return got
 
 
+def _thread_ids() -> list[int]:
+    """This process's threads (0, the calling thread, where /proc cannot say)."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
 def restore_priority() -> None:
     """Back to the usual priority, as far as the kernel lets an unprivileged process (the autogroup's
     niceness always; the threads' only with CAP_SYS_NICE or a permissive RLIMIT_NICE)."""
     _set_autogroup_nice(0)
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
-    for tid in tids:
+    for tid in _thread_ids():
         with contextlib.suppress(OSError, AttributeError):
             os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
         with contextlib.suppress(OSError, AttributeError):
