@@ -49,6 +49,24 @@ HUB_NICE = -15
 """The scheduling priority the hub asks for (see :func:`raise_priority`)."""
 
 
+def set_autogroup_nice(nice: int, tries: int = 20) -> bool:
+    """Set the niceness of this process's autogroup (``/proc/self/autogroup``); whether it was set.
+
+    Without CAP_SYS_ADMIN the kernel takes one such write per 100 ms on the whole machine and
+    answers EAGAIN to the others (several hubs of a mesh, or a view, starting together): tried
+    again. A lower niceness needs CAP_SYS_NICE; no autogroup, or no right: False."""
+    for _ in range(tries):
+        try:
+            with open("/proc/self/autogroup", "w") as f:
+                f.write(str(nice))
+            return True
+        except BlockingIOError:
+            time.sleep(0.11)
+        except OSError:
+            return False
+    return False
+
+
 def raise_priority(nice: int = HUB_NICE) -> int | None:
     """Ask the kernel to run this process ahead of the robots; the niceness obtained, or None.
 
@@ -60,12 +78,8 @@ def raise_priority(nice: int = HUB_NICE) -> int | None:
     process. Lowering the niceness needs CAP_SYS_NICE (or an RLIMIT_NICE that allows it); without
     it the hub runs at the priority it has, and says so in its log.
     """
-    try:
-        with open("/proc/self/autogroup", "w") as f:
-            f.write(str(nice))
+    if set_autogroup_nice(nice):
         return nice
-    except OSError:
-        pass
     try:
         os.setpriority(os.PRIO_PROCESS, 0, nice)
         return nice

@@ -42,28 +42,13 @@ from pathlib import Path
 from typing import Any
 
 from runtime.errors import FleetError
-from runtime.hubproc import parent_death_signal
+from runtime.hubproc import parent_death_signal, set_autogroup_nice
 
 VIEW_NICE = 10
 """The niceness the view asks for by default (``fleet run --view-nice``): a weight of 110 against a
 robot's 1024 (the kernel's table ``sched_prio_to_weight``), so that a robot that wakes up is run
 before it, yet a view on a machine others keep busy still draws a few frames a second. 19 (weight
 15, and SCHED_IDLE) starved it: 3 frames of 101 at 20 robots (docs/benchmarks.md, "Live view")."""
-
-
-def _set_autogroup_nice(nice: int, tries: int = 20) -> bool:
-    """Set the niceness of this process's autogroup (the kernel allows an unprivileged process
-    to lower it, but only one such write per 100 ms on the whole machine: EAGAIN, tried again)."""
-    for _ in range(tries):
-        try:
-            with open("/proc/self/autogroup", "w") as f:
-                f.write(str(nice))
-            return True
-        except BlockingIOError:
-            time.sleep(0.11)
-        except OSError:
-            return False
-    return False
 
 
 def lower_priority(nice: int = VIEW_NICE) -> dict[str, Any]:
@@ -87,7 +72,7 @@ def lower_priority(nice: int = VIEW_NICE) -> dict[str, Any]:
     got: dict[str, Any] = {"asked": nice, "autogroup": None, "nice": None, "idle": False}
     if nice <= 0:
         return got
-    if _set_autogroup_nice(nice):
+    if set_autogroup_nice(nice):
         got["autogroup"] = nice
     for tid in _thread_ids():
         with contextlib.suppress(OSError, AttributeError):
@@ -111,7 +96,7 @@ def _thread_ids() -> list[int]:
 def restore_priority() -> None:
     """Back to the usual priority, as far as the kernel lets an unprivileged process (the autogroup's
     niceness always; the threads' only with CAP_SYS_NICE or a permissive RLIMIT_NICE)."""
-    _set_autogroup_nice(0)
+    set_autogroup_nice(0)
     for tid in _thread_ids():
         with contextlib.suppress(OSError, AttributeError):
             os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
