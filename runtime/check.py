@@ -34,6 +34,7 @@ from runtime.app import (
     TickInput,
     TickOutput,
 )
+from runtime.plant import capability_problems
 from runtime.runspec import RunSpec
 from runtime.world import TruthBoard
 
@@ -180,12 +181,7 @@ def check_capabilities(app: Any) -> list[str]:
     if not isinstance(caps, frozenset):
         return [f"app.capabilities must be a frozenset (of {sorted(APP_CAPABILITIES)}), got {caps!r}"]
     problems = [f"unknown capability {c!r} (known: {sorted(APP_CAPABILITIES)})" for c in sorted(caps - APP_CAPABILITIES)]
-    for c in sorted(APP_CAPABILITIES):
-        method = getattr(app, c, None)
-        if c in caps and not callable(method):
-            problems.append(f"declares capability {c!r} but has no method {c}()")
-        elif c not in caps and callable(method):
-            problems.append(f"has a method {c}() but does not declare it in app.capabilities (it would never be called)")
+    problems += capability_problems(app, caps, APP_CAPABILITIES, "app")
     if SUMMARY_METRICS in caps and callable(getattr(app, SUMMARY_METRICS, None)):
         # A campaign's table has the columns of an empty summary (a failed run) too.
         cols = _call(problems, "summary_metrics({})", lambda: app.summary_metrics({}))

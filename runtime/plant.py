@@ -45,6 +45,22 @@ class Plant(Protocol):
     def close(self) -> None: ...
 
 
+def capability_problems(obj: Any, caps: frozenset[str], known: frozenset[str], who: str) -> list[str]:
+    """A declared capability that is not a method of ``obj``, and a method of a known capability
+    left undeclared (it would never be called): plants here, applications in runtime.check.
+    ``who`` names the declaration, ``who.capabilities``; ``"app"`` is left out of the messages."""
+    subject = "" if who == "app" else f"{who} "
+    problems = []
+    for c in sorted(known):
+        method = getattr(obj, c, None)
+        if c in caps and not callable(method):
+            problems.append(f"{subject}declares capability {c!r} but has no method {c}()")
+        elif c not in caps and callable(method):
+            problems.append(f"{subject}has a method {c}() but does not declare it in {who}.capabilities "
+                            "(it would never be called)")
+    return problems
+
+
 def check_plant(plant: Plant, dt: float = 0.1) -> list[str]:
     """Return what is wrong with a plant (empty list when it conforms).
 
@@ -60,13 +76,7 @@ def check_plant(plant: Plant, dt: float = 0.1) -> list[str]:
     if not isinstance(caps, frozenset) or not caps <= PLANT_CAPABILITIES:
         problems.append(f"plant.capabilities must be a frozenset of {sorted(PLANT_CAPABILITIES)}, got {caps!r}")
         caps = frozenset()
-    for c in sorted(PLANT_CAPABILITIES):
-        method = getattr(plant, c, None)
-        if c in caps and not callable(method):
-            problems.append(f"plant declares capability {c!r} but has no method {c}()")
-        elif c not in caps and callable(method):
-            problems.append(f"plant has a method {c}() but does not declare it in plant.capabilities "
-                            "(it would never be called)")
+    problems += capability_problems(plant, caps, PLANT_CAPABILITIES, "plant")
     if TELEMETRY in caps and callable(getattr(plant, TELEMETRY, None)):
         tel = plant.telemetry()  # type: ignore[attr-defined]
         if not isinstance(tel, dict):

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
+from runtime.app import CAMPAIGN_METRICS, COMPARE_RUNS, PLOT_CAMPAIGN, SUMMARY_METRICS, capability
 from runtime.campaign import executors
 from runtime.campaign.expand import References, prepare, prepare_references
 from runtime.campaign.spec import MODES, Campaign, Case, app_name, load_campaign
@@ -79,8 +80,6 @@ def _app(camp: Campaign) -> Any:
 
 def _capability(camp: Campaign, name: str) -> Any:
     """The campaign's application's optional method ``name``, if it declares it (else None)."""
-    from runtime.app import capability
-
     return capability(_app(camp), name)
 
 
@@ -154,13 +153,13 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
     # The app's metrics of every run (contacts, ...), and those the campaign names in metrics:.
     paired_failed = _app_metrics(camp, out_dir, ordered, notes, echo) or paired_failed
     # The application's columns from each summary.json (optional: else only the network's).
-    app_columns = _capability(camp, "summary_metrics")
+    app_columns = _capability(camp, SUMMARY_METRICS)
     rows, columns = build_rows(camp, ordered, app_columns)
     files = write_tables(camp, out_dir, rows, columns, ref_outcomes)
     figures: list[Path] = []
     figures_failed = False
     try:
-        plot = _capability(camp, "plot_campaign")
+        plot = _capability(camp, PLOT_CAMPAIGN)
         if plot is None:
             notes.append("the application draws no campaign figures (no plot_campaign)")
         elif any(r["status"] == "ok" for r in rows):
@@ -178,7 +177,7 @@ def run_campaign(cfg: CampaignConfig) -> CampaignResult:
 def _pair(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], ref_outcomes: Sequence[Outcome],
           refs: References, notes: list[str], echo: TextIO) -> bool:
     """Fill each outcome's ``paired`` metrics; return True if a comparison could not be made."""
-    compare = _capability(camp, "compare_runs")
+    compare = _capability(camp, COMPARE_RUNS)
     if compare is None:
         notes.append("the application computes no paired metrics (no compare_runs): references not compared")
         return True
@@ -211,7 +210,7 @@ def _pair(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], ref_outcome
 def _app_metrics(camp: Campaign, out_dir: Path, ordered: Sequence[Outcome], notes: list[str],
                  echo: TextIO) -> bool:
     """Fill each ok outcome's ``metrics``; return True if one could not be computed."""
-    compute: Callable[..., Any] = _capability(camp, "campaign_metrics") or (lambda _d, _s: {})
+    compute: Callable[..., Any] = _capability(camp, CAMPAIGN_METRICS) or (lambda _d, _s: {})
     bad = False
     for o in ordered:
         if not o.ok:
