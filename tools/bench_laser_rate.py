@@ -22,13 +22,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from tools.revisions import checkout, load_average  # noqa: E402
+from tools.revisions import head as this_head  # noqa: E402
 
 _SIM = """
 import json, sys, tempfile, time
@@ -80,10 +81,6 @@ def _measure(tree: Path, mission: str, duration: float) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _load() -> str:
-    return " ".join(f"{v:.1f}" for v in os.getloadavg())
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", required=True, help="git revision to compare with")
@@ -92,24 +89,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=0.0, help="mission time [s] (0: the mission's)")
     ap.add_argument("--json", action="store_true", help="print the samples as JSON too")
     args = ap.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp(prefix="bench-old-"))
-    old = tmp / "tree"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), args.old],
-                   check=True, capture_output=True)
-    try:
+    with checkout(args.old) as old:
         trees = {"old": old, "new": ROOT}
         samples: dict[str, list[dict]] = {k: [] for k in trees}
-        load_before = _load()
+        load_before = load_average()
         for _ in range(args.repeat):
             for name, tree in trees.items():
                 samples[name].append(_measure(tree, args.mission, args.duration))
-        load_after = _load()
-    finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)],
-                       check=False, capture_output=True)
-        shutil.rmtree(tmp, ignore_errors=True)
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
-                          capture_output=True, text=True).stdout.strip()
+        load_after = load_average()
+    head = this_head()
     print(f"{args.mission} at plant.laser.period 0.1, all beams; {args.repeat} samples each, "
           f"interleaved; load average {load_before} before, {load_after} after\n")
     print(f"| figure | {args.old} (old) | {head} (this tree) |")

@@ -21,13 +21,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from tools.revisions import checkout, load_average  # noqa: E402
+from tools.revisions import head as this_head  # noqa: E402
 
 # Run with the tree under test first on sys.path (its own runtime/ and robots/).
 _SIM = """
@@ -91,10 +92,6 @@ def _cell(v: list[float], unit: str) -> str:
     return f"{min(v):.2f} {unit} (spread {max(v) - min(v):.2f})"
 
 
-def _load() -> str:
-    return " ".join(f"{v:.1f}" for v in os.getloadavg())
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", default="2f09df6", help="git revision to compare with")
@@ -106,27 +103,18 @@ def main(argv: list[str] | None = None) -> int:
                          "revision from before the scene)")
     args = ap.parse_args(argv)
     scene = "no-scene" if args.no_scene else "scene"
-    tmp = Path(tempfile.mkdtemp(prefix="bench-old-"))
-    old = tmp / "tree"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(old), args.old],
-                   check=True, capture_output=True)
-    try:
+    with checkout(args.old) as old:
         trees = {"old": old, "new": ROOT}
         samples: dict[str, dict[str, list[float]]] = {k: {"cpu": [], "host": [], "rss": []} for k in trees}
-        load_before = _load()
+        load_before = load_average()
         for _ in range(args.repeat):
             for name, tree in trees.items():
                 mission = tree / args.mission
                 samples[name]["cpu"].append(_measure(tree, _SIM, mission, scene))
                 samples[name]["host"].append(_measure(tree, _HOST, mission, scene))
                 samples[name]["rss"].append(_measure(tree, _RSS, mission, scene))
-        load_after = _load()
-    finally:
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)],
-                       check=False, capture_output=True)
-        shutil.rmtree(tmp, ignore_errors=True)
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
-                          capture_output=True, text=True).stdout.strip()
+        load_after = load_average()
+    head = this_head()
     print(f"{args.repeat} repeats, interleaved; load average {load_before} before, {load_after} after\n")
     print(f"| figure | {args.old} (old) | {head} (this tree) | change |")
     print("|---|---|---|---|")
