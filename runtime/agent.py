@@ -27,6 +27,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import secrets
 import signal
 import time
@@ -210,8 +211,6 @@ class TickStats:
 
 def parent_gone() -> bool:
     """A supervised agent's parent is no longer the launcher that started it (it died)."""
-    import os
-
     return str(os.getppid()) != os.environ.get(LAUNCHER_PID_ENV, str(os.getppid()))
 
 
@@ -223,7 +222,6 @@ class ParentPipe:
     """
 
     def __init__(self, loop: asyncio.AbstractEventLoop, on_close: Any) -> None:
-        import os
         import sys
 
         self._loop, self._on_close = loop, on_close
@@ -239,8 +237,6 @@ class ParentPipe:
         self._loop.remove_reader(self._fd)
 
     def _readable(self) -> None:
-        import os
-
         try:
             data = os.read(self._fd, 4096)
         except BlockingIOError:
@@ -555,8 +551,6 @@ class Agent:
 
     async def _classify_signal(self, within: float = 1.0) -> None:
         """Wait (at most ``within`` [s]) for the pipe's EOF or the launcher's exit (its pidfd)."""
-        import os
-
         loop = asyncio.get_running_loop()
         exited = Event()
         fd: int | None = None
